@@ -1,0 +1,231 @@
+"""Scenario configs and the seeded sampler of starts, goals and obstacles.
+
+Numbers follow DESIGN.md section 2 (the paper and its authors' evaluation code).
+An `Episode` is everything random about one episode; the simulation tiers only
+replay it, so the same seed gives the same episode in `planar` and `wheeled`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+
+class ScenarioError(ValueError):
+    """A scenario that cannot be loaded or sampled; the message names the field."""
+
+
+class ScenarioConfig(BaseModel):
+    """One scenario. Unknown keys are an error, not a warning."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    name: str = "custom"
+    arena_half: float = Field(10.0, gt=0, description="arena is [-h, h]^2 [m]")
+    dt: float = Field(0.1, gt=0, description="decision period [s] (10 Hz)")
+    time_limit: float = Field(30.0, gt=0, description="episode limit [s]")
+    # robots
+    n_robots: int = Field(3, ge=2)
+    robot_radius: float = Field(0.3, gt=0, description="footprint judged for collision/hazard [m]")
+    max_speed: float = Field(1.25, gt=0, description="robot speed cap [m/s] (0.5 in the real-world setting)")
+    max_accel: float = Field(2.5, gt=0, description="planar-tier acceleration limit [m/s^2]")
+    start_anchor: tuple[float, float] = (-5.0, -5.0)
+    start_spacing: float = Field(1.0, gt=0, description="robots start on a line along +y [m]")
+    goal_anchors: tuple[tuple[float, float], ...] = ((5.0, 6.0), (4.0, 6.0), (3.0, 6.0), (2.0, 6.0))
+    goal_offset: float = Field(0.5, ge=0, description="uniform [0, offset) added to the goal anchor [m]")
+    formation_edge: float = Field(2.0, gt=0, description="edge of the goal triangle [m]")
+    goal_tolerance: float = Field(0.3, gt=0, description="a robot has arrived within this distance [m]")
+    hazard_distance: float = Field(0.2, gt=0, description="surface gap that counts as a hazard [m]")
+    # obstacles
+    n_obstacles: int = Field(7, ge=0)
+    moving_fraction: float = Field(0.7, ge=0, le=1)
+    obstacle_radius: float = Field(0.3, gt=0)
+    obstacle_max_speed: float = Field(1.25, gt=0, description="moving obstacles draw a speed in [min, max]")
+    obstacle_min_speed: float = Field(0.5, gt=0)
+    obstacle_region: tuple[float, float, float, float] | None = Field(
+        None, description="(xmin, xmax, ymin, ymax) where obstacles live; None: the whole arena"
+    )
+    obstacle_clearance: float = Field(0.6, ge=0, description="extra gap to starts, goals and each other [m]")
+    obstacle_orca: bool = Field(False, description="moving obstacles avoid each other with ORCA (pyrvo)")
+
+    @model_validator(mode="after")
+    def _check(self) -> "ScenarioConfig":
+        if self.obstacle_min_speed > self.obstacle_max_speed:
+            raise ValueError("obstacle_min_speed must be <= obstacle_max_speed")
+        if not self.goal_anchors:
+            raise ValueError("goal_anchors must name at least one anchor")
+        if self.obstacle_region is not None:
+            x0, x1, y0, y1 = self.obstacle_region
+            if not (-self.arena_half <= x0 < x1 <= self.arena_half and -self.arena_half <= y0 < y1 <= self.arena_half):
+                raise ValueError("obstacle_region must be (xmin < xmax, ymin < ymax) inside the arena")
+        for p in (self.start_anchor, *self.goal_anchors):
+            if max(abs(p[0]), abs(p[1])) > self.arena_half - 1.0:
+                raise ValueError(f"start/goal anchor {p} must lie at least 1 m inside the arena")
+        return self
+
+    @property
+    def n_steps(self) -> int:
+        """Decisions per episode."""
+        return int(round(self.time_limit / self.dt))
+
+    @property
+    def n_moving(self) -> int:
+        return int(round(self.moving_fraction * self.n_obstacles))
+
+    def desired_offsets(self) -> np.ndarray:
+        """Goal triangle vertices relative to the anchor, (n_robots, 2).
+
+        Three robots: an equilateral triangle of edge `formation_edge`; more robots
+        sit on a regular polygon of the same edge.
+        """
+        n, e = self.n_robots, self.formation_edge
+        radius = e / (2 * math.sin(math.pi / n))
+        ang = math.pi / 2 + 2 * math.pi * np.arange(n) / n
+        pts = radius * np.stack([np.cos(ang), np.sin(ang)], axis=1)
+        return pts - pts[0]
+
+    def sample(self, seed: int) -> "Episode":
+        return sample_episode(self, seed)
+
+
+@dataclass(frozen=True)
+class Episode:
+    """Everything random about one episode (world frame, metres, m/s)."""
+
+    seed: int
+    starts: np.ndarray  # (N, 2) robot start positions
+    goals: np.ndarray  # (N, 2) robot goal positions (the triangle)
+    obstacle_start: np.ndarray  # (M, 2)
+    obstacle_end: np.ndarray  # (M, 2) equal to start for static obstacles
+    obstacle_speed: np.ndarray  # (M,) cruise speed, 0 for static obstacles
+
+    @property
+    def obstacle_moving(self) -> np.ndarray:
+        return self.obstacle_speed > 0
+
+
+def sample_episode(cfg: ScenarioConfig, seed: int) -> Episode:
+    """Draw starts, goals and obstacles; the same (cfg, seed) gives the same episode."""
+    rng = np.random.default_rng(seed)
+    n = cfg.n_robots
+    starts = np.asarray(cfg.start_anchor) + np.stack([np.zeros(n), cfg.start_spacing * np.arange(n)], axis=1)
+    anchor = np.asarray(cfg.goal_anchors[rng.integers(len(cfg.goal_anchors))], dtype=float)
+    anchor = anchor + rng.uniform(0.0, cfg.goal_offset, size=2) if cfg.goal_offset > 0 else anchor
+    goals = _assign_without_crossing(starts, anchor + cfg.desired_offsets())
+
+    m, h = cfg.n_obstacles, cfg.arena_half
+    region = cfg.obstacle_region or (-h + 1.0, h - 1.0, -h + 1.0, h - 1.0)
+    keep_clear = np.concatenate([starts, goals])
+    gap = cfg.robot_radius + cfg.obstacle_radius + cfg.obstacle_clearance
+    obstacle_gap = 2 * cfg.obstacle_radius + cfg.obstacle_clearance
+    placed: list[np.ndarray] = []
+    ends: list[np.ndarray] = []
+
+    def draw_free(avoid_obstacles: bool) -> np.ndarray:
+        for _ in range(2000):
+            p = rng.uniform([region[0], region[2]], [region[1], region[3]])
+            if np.min(np.linalg.norm(keep_clear - p, axis=1)) < gap:
+                continue
+            if avoid_obstacles and placed and np.min(np.linalg.norm(np.asarray(placed) - p, axis=1)) < obstacle_gap:
+                continue
+            return p
+        raise ScenarioError(
+            f"scenario {cfg.name!r}: cannot place {m} obstacles in obstacle_region {region} clear of starts and "
+            f"goals; make obstacle_region larger or reduce n_obstacles / obstacle_radius / obstacle_clearance"
+        )
+
+    for _ in range(m):
+        placed.append(draw_free(True))
+    n_moving = cfg.n_moving
+    for i in range(m):
+        ends.append(draw_free(False) if i < n_moving else placed[i])
+    speed = np.zeros(m)
+    speed[:n_moving] = rng.uniform(cfg.obstacle_min_speed, cfg.obstacle_max_speed, size=n_moving)
+    return Episode(
+        seed=seed,
+        starts=starts,
+        goals=goals,
+        obstacle_start=np.asarray(placed, dtype=float).reshape(m, 2),
+        obstacle_end=np.asarray(ends, dtype=float).reshape(m, 2),
+        obstacle_speed=speed,
+    )
+
+
+def _assign_without_crossing(starts: np.ndarray, goals: np.ndarray) -> np.ndarray:
+    """Reorder goals so that the robots' straight paths do not cross.
+
+    Both point sets are sorted along the normal of the travel direction and
+    matched in that order (robot i gets the i-th goal from the same side).
+    """
+    travel = goals.mean(axis=0) - starts.mean(axis=0)
+    normal = np.array([-travel[1], travel[0]])
+    out = np.empty_like(goals)
+    out[np.argsort(starts @ normal)] = goals[np.argsort(goals @ normal)]
+    return out
+
+
+# Built-in scenarios. `complex` caps obstacle speed at the paper's 1.25 m/s;
+# the authors' code uses 1.0 (set obstacle_max_speed to match it).
+BUILTIN: dict[str, dict] = {
+    "open": dict(name="open", n_obstacles=0),
+    "simple": dict(name="simple", n_obstacles=3, moving_fraction=1.0),
+    "complex": dict(name="complex", n_obstacles=7, moving_fraction=0.7),
+    "dense": dict(name="dense", n_obstacles=7, moving_fraction=0.7, obstacle_region=(-2.5, 2.5, -2.5, 2.5),
+                  obstacle_clearance=0.3),
+}
+
+Kind = Literal["open", "simple", "complex", "dense"]
+
+
+def _format_validation(err: ValidationError, source: str) -> str:
+    lines = []
+    for e in err.errors():
+        field = ".".join(str(x) for x in e["loc"]) or "(root)"
+        if e["type"] == "extra_forbidden":
+            valid = ", ".join(sorted(ScenarioConfig.model_fields))
+            lines.append(f"{source}: unknown key {field!r}; valid keys are: {valid}")
+        else:
+            lines.append(f"{source}: field {field!r}: {e['msg']}")
+    return "\n".join(lines)
+
+
+def make_scenario(data: dict, source: str = "scenario") -> ScenarioConfig:
+    try:
+        return ScenarioConfig(**data)
+    except ValidationError as err:
+        raise ScenarioError(_format_validation(err, source)) from None
+
+
+def load_scenario(name_or_path: str | Path, **overrides) -> ScenarioConfig:
+    """A built-in scenario by name, or a TOML/YAML file (optionally `base = "complex"`)."""
+    key = str(name_or_path)
+    if key in BUILTIN:
+        return make_scenario({**BUILTIN[key], **overrides}, source=f"scenario {key!r}")
+    path = Path(key)
+    if not path.exists():
+        raise ScenarioError(
+            f"unknown scenario {key!r}: use one of {', '.join(BUILTIN)} or a path to a .toml/.yaml file"
+        )
+    text = path.read_text()
+    if path.suffix == ".toml":
+        import tomllib
+
+        data = tomllib.loads(text)
+    elif path.suffix in (".yaml", ".yml"):
+        import yaml
+
+        data = yaml.safe_load(text) or {}
+    else:
+        raise ScenarioError(f"scenario file {path}: expected a .toml, .yaml or .yml suffix")
+    if not isinstance(data, dict):
+        raise ScenarioError(f"scenario file {path}: top level must be a table of keys")
+    base = data.pop("base", None)
+    if base is not None and base not in BUILTIN:
+        raise ScenarioError(f"scenario file {path}: field 'base' must be one of {', '.join(BUILTIN)}")
+    merged = {**(BUILTIN[base] if base else {}), "name": path.stem, **data, **overrides}
+    return make_scenario(merged, source=f"scenario file {path}")
