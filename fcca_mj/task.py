@@ -41,17 +41,21 @@ class RewardFailure(RuntimeError):
     """The reward function raised or returned something unusable; the run should end cleanly."""
 
 
-def _index(obs, i):
-    """Slice every array of a (nested) observation dataclass at env i."""
-    kwargs = {}
-    for name, value in vars(obs).items():
-        if isinstance(value, np.ndarray):
-            kwargs[name] = value[i].copy()  # a reward that writes in place must not corrupt the task
-        elif hasattr(value, "__dataclass_fields__"):
-            kwargs[name] = _index(value, i)
-        else:
-            kwargs[name] = value
-    return type(obs)(**kwargs)
+def _index(obs: RewardObs, i: int, step: int) -> RewardObs:
+    """The RewardObs of env i: read-only views of the batched arrays (a reward must not write to them)."""
+    parts = {}
+    for name in ("agent", "formation", "obstacles", "events", "previous"):
+        group = getattr(obs, name)
+        parts[name] = type(group)(**{k: v[i] for k, v in vars(group).items()})
+    return RewardObs(**parts, dt=obs.dt, max_speed=obs.max_speed, goal_tolerance=obs.goal_tolerance,
+                     hazard_distance=obs.hazard_distance, step=step)
+
+
+def _freeze(obs: RewardObs) -> RewardObs:
+    for name in ("agent", "formation", "obstacles", "events", "previous"):
+        for v in vars(getattr(obs, name)).values():
+            v.flags.writeable = False
+    return obs
 
 
 class FCCATask:
@@ -189,9 +193,7 @@ class FCCATask:
         components: dict[str, np.ndarray] = {}
         for i in range(e):
             try:
-                env_obs = _index(obs, i)
-                env_obs.step = int(self.step_count[i])
-                r, comp = self.reward_fn(env_obs)
+                r, comp = self.reward_fn(_index(obs, i, int(self.step_count[i])))
                 r = np.asarray(r, dtype=float)
             except Exception as err:  # an untrusted reward must not take the process down
                 raise RewardFailure(f"reward function raised {type(err).__name__}: {err}") from err
@@ -199,7 +201,7 @@ class FCCATask:
                 raise RewardFailure(f"reward function returned shape {r.shape} or non-finite values; expected ({n},) finite")
             rewards[i] = r
             for name, value in comp.items():
-                components.setdefault(name, np.zeros((e, n)))[i] = np.broadcast_to(np.asarray(value, float), (n,))
+                components.setdefault(name, np.zeros((e, n)))[i] = value  # numpy broadcasts scalars
         if self.team_reward > 0:
             rewards = (1 - self.team_reward) * rewards + self.team_reward * rewards.mean(axis=1, keepdims=True)
         return rewards, components
@@ -229,7 +231,7 @@ class FCCATask:
         reached = dist < cfg.goal_tolerance
         all_reached = np.broadcast_to(reached.all(-1, keepdims=True), (e, n))
         ones = np.ones((e, n), dtype=bool)
-        return RewardObs(
+        return _freeze(RewardObs(
             agent=AgentObs(goal=goal_rel, goal_distance=dist, speed=speed,
                            heading=np.arctan2(vel[..., 1], vel[..., 0]), velocity=vel),
             formation=FormationObs(error=np.broadcast_to(f[:, None], (e, n)).copy(), teammates=teammates,
@@ -243,7 +245,7 @@ class FCCATask:
                                  speed=np.linalg.norm(self._prev_vel, axis=-1), formation_error=self._prev_f.copy()),
             dt=cfg.dt, max_speed=cfg.max_speed, goal_tolerance=cfg.goal_tolerance,
             hazard_distance=cfg.hazard_distance, step=0,
-        )
+        ))
 
     def policy_obs(self) -> dict[str, np.ndarray]:
         """Network inputs for every (env, agent): the local actor view plus the critic's global `state`."""

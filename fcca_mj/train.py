@@ -1,0 +1,308 @@
+"""Training: SB3 PPO with one policy shared by all robots, CTDE networks, a plateau stopping rule.
+
+A run directory holds `config.json`, `policy.zip` (+ `vecnormalize.pkl`), `train_log.csv`,
+TensorBoard logs under `tb/`, `checkpoints/latest.zip` (for `--resume`), `eval.json`
+and `status.json` ({"state": "running" | "finished" | "failed", ...}).
+
+Budgets count environment steps: one decision of the whole team (three agent steps).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import shutil
+import time
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+import torch
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from stable_baselines3 import PPO
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.vec_env import VecNormalize
+from tqdm import tqdm
+
+from fcca_mj import REWARDS
+from fcca_mj.env import FCCAVecEnv
+from fcca_mj.evaluate import evaluate, policy_actor, write_json_atomic
+from fcca_mj.policy import CTDEPolicy
+from fcca_mj.scenario import load_scenario
+from fcca_mj.task import RewardFailure
+
+DEFAULT_REWARD = "human"
+
+
+class TrainConfig(BaseModel):
+    """Everything that defines a training run. Unknown keys are an error."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    reward: str = Field(str(REWARDS / DEFAULT_REWARD), description="reward directory or reward.py")
+    scenario: str = "complex"
+    tier: Literal["planar", "wheeled"] = "planar"
+    total_steps: int = Field(1_000_000, gt=0, description="hard budget in environment (team) steps")
+    seed: int = 0
+    n_envs: int = Field(16, gt=0)
+    n_steps: int = Field(128, gt=0, description="rollout length per env slot")
+    batch_size: int = Field(1024, gt=0)
+    n_epochs: int = Field(15, gt=0)
+    learning_rate: float = Field(5e-4, gt=0)
+    gamma: float = Field(0.99, gt=0, le=1)
+    gae_lambda: float = Field(0.95, gt=0, le=1)
+    clip_range: float = Field(0.2, gt=0)
+    ent_coef: float = Field(0.0, ge=0)
+    max_grad_norm: float = Field(0.5, gt=0)
+    encoder: Literal["lstm", "deepset", "mlp"] = "lstm"
+    team_reward: float = Field(0.5, ge=0, le=1, description="weight of the team mean in each agent's reward")
+    eval_every: int = Field(50_000, gt=0, description="environment steps between evaluations")
+    eval_episodes: int = Field(20, gt=0)
+    patience: int = Field(6, gt=0, description="evaluations without progress before stopping")
+    min_delta: float = Field(0.01, ge=0, description="eval success gain that counts as progress")
+    loss_tolerance: float = Field(0.1, ge=0, description="relative policy-loss change that counts as converged")
+    final_eval_episodes: int = Field(100, gt=0)
+    init_from: str | None = Field(None, description="run directory or policy.zip to warm-start from")
+    torch_threads: int = Field(1, gt=0)
+
+
+class TrainError(ValueError):
+    """Bad training input; the message names the field and the fix."""
+
+
+def make_config(**kwargs) -> TrainConfig:
+    try:
+        return TrainConfig(**kwargs)
+    except ValidationError as err:
+        msgs = []
+        for e in err.errors():
+            field = ".".join(str(x) for x in e["loc"])
+            msgs.append(f"train config: unknown key {field!r}" if e["type"] == "extra_forbidden"
+                        else f"train config: field {field!r}: {e['msg']}")
+        raise TrainError("\n".join(msgs)) from None
+
+
+def load_reward_fn(path: str):
+    from fcca_mj.reward_api import load_reward
+
+    return load_reward(path)
+
+
+class PlateauRule:
+    """'Train until the loss converges': stop once evaluation success and policy loss have both plateaued.
+
+    Plateau: over the last `patience` evaluations, success never beat the best before them by more
+    than `min_delta`, and the mean policy loss of that window moved less than `loss_tolerance` (relative)
+    from the window before it. The step budget stays the hard bound.
+    """
+
+    def __init__(self, patience: int, min_delta: float, loss_tolerance: float):
+        self.patience, self.min_delta, self.loss_tolerance = patience, min_delta, loss_tolerance
+        self.success: list[float] = []
+        self.loss: list[float] = []
+
+    def update(self, success: float, policy_loss: float) -> bool:
+        self.success.append(success)
+        self.loss.append(policy_loss)
+        p = self.patience
+        if len(self.success) < 2 * p:
+            return False
+        before, window = self.success[:-p], self.success[-p:]
+        no_gain = max(window) <= max(before) + self.min_delta
+        old, new = np.mean(self.loss[-2 * p:-p]), np.mean(self.loss[-p:])
+        flat = abs(new - old) <= self.loss_tolerance * max(abs(old), 1e-8)
+        return bool(no_gain and flat)
+
+
+class TrainMonitor(BaseCallback):
+    """Progress bar, CSV log, periodic evaluation, checkpoints and the stopping rule."""
+
+    def __init__(self, cfg: TrainConfig, run: Path, vec: FCCAVecEnv, start_steps: int = 0, state: dict | None = None):
+        super().__init__()
+        self.cfg, self.run, self.vec = cfg, run, vec
+        self.n_agents = vec.n_agents
+        self.rule = PlateauRule(cfg.patience, cfg.min_delta, cfg.loss_tolerance)
+        state = state or {}
+        self.rule.success, self.rule.loss = state.get("eval_success", []), state.get("eval_loss", [])
+        self.best_success = state.get("best_success", -1.0)
+        self.next_eval = state.get("next_eval", cfg.eval_every)
+        self.recent: list[float] = []
+        self.ep_returns = np.zeros(vec.n_envs)
+        self.recent_returns: list[float] = []
+        self.losses: list[float] = []
+        self.stop_reason = "budget"
+        self.bar = tqdm(total=cfg.total_steps, initial=start_steps, unit="step", desc="train", dynamic_ncols=True)
+        self.t0 = time.perf_counter()
+        self.log_path = run / "train_log.csv"
+        new = not self.log_path.exists()
+        self.log_file = open(self.log_path, "a", newline="")
+        self.log = csv.writer(self.log_file)
+        if new:
+            self.log.writerow(["env_steps", "wall_s", "train_success", "train_return", "eval_success",
+                               "eval_collision", "eval_time_s", "eval_formation", "policy_loss", "value_loss"])
+
+    def env_steps(self) -> int:
+        return self.num_timesteps // self.n_agents
+
+    def _on_rollout_start(self) -> None:
+        v = self.model.logger.name_to_value.get("train/policy_gradient_loss")
+        if v is not None:
+            self.losses.append(float(v))
+
+    def _on_step(self) -> bool:
+        rewards = self.locals["rewards"].reshape(self.vec.n_envs, self.n_agents).mean(axis=1)
+        self.ep_returns += rewards
+        dones = self.locals["dones"].reshape(self.vec.n_envs, self.n_agents)[:, 0]
+        for e in np.flatnonzero(dones):
+            self.recent_returns = (self.recent_returns + [float(self.ep_returns[e])])[-100:]
+            self.ep_returns[e] = 0.0
+        for m in self.vec.pop_finished():
+            self.recent = (self.recent + [float(m.success)])[-100:]
+        self.bar.n = min(self.env_steps(), self.cfg.total_steps)
+        if self.n_calls % 20 == 0:
+            self.bar.set_postfix(success=f"{np.mean(self.recent) if self.recent else 0:.2f}",
+                                 ret=f"{np.mean(self.recent_returns) if self.recent_returns else 0:.1f}")
+            self.bar.refresh()
+        if self.env_steps() >= self.next_eval:
+            self.next_eval += self.cfg.eval_every
+            return self._evaluate_and_checkpoint()
+        return True
+
+    def _evaluate_and_checkpoint(self) -> bool:
+        cfg = self.cfg
+        report = evaluate(load_scenario(cfg.scenario), cfg.tier, policy_actor(self.model), "ppo", seeds=[cfg.seed],
+                          n_per_seed=cfg.eval_episodes, n_envs=min(16, cfg.eval_episodes), progress=False,
+                          task_kwargs={"team_reward": cfg.team_reward})
+        m = report["metrics"]
+        loss = float(np.mean(self.losses)) if self.losses else 0.0
+        self.losses = []
+        vloss = self.model.logger.name_to_value.get("train/value_loss", float("nan"))
+        self.log.writerow([self.env_steps(), round(time.perf_counter() - self.t0, 1),
+                           np.mean(self.recent) if self.recent else "", np.mean(self.recent_returns) if self.recent_returns else "",
+                           m["success_rate"], m["collision_rate"], m["avg_time_s"], m["formation_error"], loss, vloss])
+        self.log_file.flush()
+        self.logger.record("eval/success_rate", m["success_rate"])
+        self.logger.record("eval/collision_rate", m["collision_rate"])
+        self.logger.record("eval/formation_error", m["formation_error"])
+        if m["success_rate"] > self.best_success:
+            self.best_success = m["success_rate"]
+            save_policy(self.model, self.run / "best")
+        stop = self.rule.update(m["success_rate"], loss)
+        self.checkpoint()
+        if stop:
+            self.stop_reason = "plateau"
+            tqdm.write(f"stopping at {self.env_steps()} steps: evaluation success and policy loss plateaued")
+        return not stop
+
+    def checkpoint(self) -> None:
+        ck = self.run / "checkpoints"
+        save_policy(self.model, ck)
+        write_json_atomic(ck / "state.json", {"env_steps": self.env_steps(), "eval_success": self.rule.success,
+                                              "eval_loss": self.rule.loss, "best_success": self.best_success,
+                                              "next_eval": self.next_eval})
+
+    def _on_training_end(self) -> None:
+        self.bar.close()
+        self.log_file.close()
+
+
+def save_policy(model: PPO, directory: Path) -> None:
+    """policy.zip and vecnormalize.pkl into directory, each through a rename so no half-file is left."""
+    directory.mkdir(parents=True, exist_ok=True)
+    tmp = directory / ".policy.tmp.zip"
+    model.save(tmp)
+    tmp.replace(directory / "policy.zip")
+    venv = model.get_env()
+    if isinstance(venv, VecNormalize):
+        tmp = directory / ".vecnormalize.tmp.pkl"
+        venv.save(tmp)
+        tmp.replace(directory / "vecnormalize.pkl")
+
+
+def resolve_policy(path: str | Path) -> Path:
+    p = Path(path)
+    if p.is_dir():
+        p = p / "policy.zip"
+    if not p.exists():
+        raise TrainError(f"policy not found: {p} (give a run directory holding policy.zip, or the .zip file)")
+    return p
+
+
+def load_policy(path: str | Path) -> PPO:
+    return PPO.load(resolve_policy(path), device="cpu", custom_objects={"policy_class": CTDEPolicy})
+
+
+def train(cfg: TrainConfig, out: str | Path, resume: bool = False, progress: bool = True) -> dict:
+    """Train and evaluate; returns the final status dict. Never leaves a half-written policy."""
+    run = Path(out)
+    if resume and not (run / "checkpoints" / "policy.zip").exists():
+        raise TrainError(f"--resume: {run}/checkpoints/policy.zip does not exist; start a new run instead")
+    if resume:
+        saved = json.loads((run / "config.json").read_text())
+        saved["total_steps"] = max(saved["total_steps"], cfg.total_steps)
+        cfg = make_config(**saved)
+    elif (run / "config.json").exists():
+        raise TrainError(f"run directory {run} already holds a run; use --resume or choose another --out")
+    scenario = load_scenario(cfg.scenario)  # fails early on an unknown scenario
+    reward_fn = load_reward_fn(cfg.reward)
+    run.mkdir(parents=True, exist_ok=True)
+    write_json_atomic(run / "config.json", cfg.model_dump())
+    torch.set_num_threads(cfg.torch_threads)
+
+    vec = FCCAVecEnv(scenario, cfg.tier, n_envs=cfg.n_envs, reward_fn=reward_fn, seed=cfg.seed,
+                     team_reward=cfg.team_reward)
+    state = None
+    if resume:
+        state = json.loads((run / "checkpoints" / "state.json").read_text())
+        env = VecNormalize.load(str(run / "checkpoints" / "vecnormalize.pkl"), vec)
+        model = PPO.load(run / "checkpoints" / "policy.zip", env=env, device="cpu",
+                         custom_objects={"policy_class": CTDEPolicy}, tensorboard_log=str(run / "tb"))
+        start = state["env_steps"]
+    else:
+        env = VecNormalize(vec, norm_obs=False, norm_reward=True, gamma=cfg.gamma)
+        model = PPO(CTDEPolicy, env, learning_rate=cfg.learning_rate, n_steps=cfg.n_steps,
+                    batch_size=cfg.batch_size, n_epochs=cfg.n_epochs, gamma=cfg.gamma, gae_lambda=cfg.gae_lambda,
+                    clip_range=cfg.clip_range, ent_coef=cfg.ent_coef, max_grad_norm=cfg.max_grad_norm,
+                    policy_kwargs={"features_extractor_kwargs": {"encoder": cfg.encoder}},
+                    tensorboard_log=str(run / "tb"), seed=cfg.seed, device="cpu", verbose=0)
+        if cfg.init_from:
+            model.set_parameters(str(resolve_policy(cfg.init_from)), exact_match=True, device="cpu")
+        start = 0
+    monitor = TrainMonitor(cfg, run, vec, start_steps=start, state=state)
+    if not progress:
+        monitor.bar.disable = True
+    write_json_atomic(run / "status.json", {"state": "running", "env_steps": start})
+    t0 = time.perf_counter()
+    remaining = cfg.total_steps * vec.n_agents - model.num_timesteps
+    status: dict = {}
+    try:
+        if remaining > 0:
+            model.learn(total_timesteps=remaining, callback=monitor, reset_num_timesteps=False,
+                        tb_log_name="ppo", progress_bar=False)
+    except RewardFailure as err:
+        monitor._on_training_end()
+        status = {"state": "failed", "error": str(err), "env_steps": monitor.env_steps()}
+        write_json_atomic(run / "status.json", status)
+        return status
+    except KeyboardInterrupt:
+        monitor.checkpoint()
+        write_json_atomic(run / "status.json", {"state": "interrupted", "env_steps": monitor.env_steps()})
+        raise
+    train_wall = time.perf_counter() - t0
+    monitor.checkpoint()
+    save_policy(model, run)
+    final = evaluate(scenario, cfg.tier, policy_actor(model), f"ppo:{Path(cfg.reward).name}", seeds=[cfg.seed],
+                     n_per_seed=cfg.final_eval_episodes, progress=progress, out=run / "eval.json",
+                     extra={"env_steps": monitor.env_steps(), "train_wall_time_s": train_wall,
+                            "stop_reason": monitor.stop_reason, "reward": cfg.reward},
+                     task_kwargs={"team_reward": cfg.team_reward})
+    status = {"state": "finished", "env_steps": monitor.env_steps(), "stop_reason": monitor.stop_reason,
+              "train_wall_time_s": train_wall, "success_rate": final["metrics"]["success_rate"]}
+    write_json_atomic(run / "status.json", status)
+    return status
+
+
+def copy_policy(run: Path, dest: Path) -> None:
+    for name in ("policy.zip", "vecnormalize.pkl", "eval.json"):
+        if (run / name).exists():
+            shutil.copy2(run / name, dest / name)
