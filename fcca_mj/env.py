@@ -159,6 +159,7 @@ class FCCAVecEnv(VecEnv):
                              episode_seeds=episode_seeds, **task_kwargs)
         self.n_envs = n_envs
         self.n_agents = self.cfg.n_robots
+        self.render_mode = None
         super().__init__(n_envs * self.n_agents, agent_observation_space(self.cfg), agent_action_space())
         self._actions: np.ndarray | None = None
         self.finished: list[EpisodeMetrics] = []  # metrics of every episode ended so far

@@ -127,13 +127,16 @@ def sample_episode(cfg: ScenarioConfig, seed: int) -> Episode:
     ends: list[np.ndarray] = []
 
     def draw_free(avoid_obstacles: bool) -> np.ndarray:
-        for _ in range(2000):
-            p = rng.uniform([region[0], region[2]], [region[1], region[3]])
-            if np.min(np.linalg.norm(keep_clear - p, axis=1)) < gap:
-                continue
-            if avoid_obstacles and placed and np.min(np.linalg.norm(np.asarray(placed) - p, axis=1)) < obstacle_gap:
-                continue
-            return p
+        # draw candidates in blocks and keep the first free one: same distribution as one-at-a-time
+        # rejection sampling, without a Python loop per candidate
+        for _ in range(250):
+            cand = rng.uniform([region[0], region[2]], [region[1], region[3]], size=(8, 2))
+            ok = np.linalg.norm(cand[:, None] - keep_clear[None], axis=-1).min(axis=1) >= gap
+            if avoid_obstacles and placed:
+                ok &= np.linalg.norm(cand[:, None] - np.asarray(placed)[None], axis=-1).min(axis=1) >= obstacle_gap
+            hits = np.flatnonzero(ok)
+            if len(hits):
+                return cand[hits[0]]
         raise ScenarioError(
             f"scenario {cfg.name!r}: cannot place {m} obstacles in obstacle_region {region} clear of starts and "
             f"goals; make obstacle_region larger or reduce n_obstacles / obstacle_radius / obstacle_clearance"

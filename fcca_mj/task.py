@@ -41,8 +41,40 @@ class RewardFailure(RuntimeError):
     """The reward function raised or returned something unusable; the run should end cleanly."""
 
 
+class _GroupView:
+    """One env's slice of a batched observation group, taken field by field on access."""
+
+    __slots__ = ("_group", "_i")
+
+    def __init__(self, group, i: int):
+        self._group, self._i = group, i
+
+    def __getattr__(self, name: str):
+        return getattr(self._group, name)[self._i]
+
+    def __dir__(self):
+        return list(vars(self._group))
+
+
+class EnvObsView:
+    """The RewardObs of env i: the same fields, as read-only views (a reward must not write to them).
+
+    Slicing lazily keeps the per-env cost to the fields a reward actually reads.
+    """
+
+    __slots__ = ("agent", "formation", "obstacles", "events", "previous", "dt", "max_speed", "goal_tolerance",
+                 "hazard_distance", "step")
+
+    def __init__(self, obs: RewardObs, i: int, step: int):
+        self.agent, self.formation = _GroupView(obs.agent, i), _GroupView(obs.formation, i)
+        self.obstacles, self.events = _GroupView(obs.obstacles, i), _GroupView(obs.events, i)
+        self.previous = _GroupView(obs.previous, i)
+        self.dt, self.max_speed, self.goal_tolerance = obs.dt, obs.max_speed, obs.goal_tolerance
+        self.hazard_distance, self.step = obs.hazard_distance, step
+
+
 def _index(obs: RewardObs, i: int, step: int) -> RewardObs:
-    """The RewardObs of env i: read-only views of the batched arrays (a reward must not write to them)."""
+    """A full RewardObs of env i (read-only views), for callers that need the real dataclasses."""
     parts = {}
     for name in ("agent", "formation", "obstacles", "events", "previous"):
         group = getattr(obs, name)
@@ -193,7 +225,7 @@ class FCCATask:
         components: dict[str, np.ndarray] = {}
         for i in range(e):
             try:
-                r, comp = self.reward_fn(_index(obs, i, int(self.step_count[i])))
+                r, comp = self.reward_fn(EnvObsView(obs, i, int(self.step_count[i])))
                 r = np.asarray(r, dtype=float)
             except Exception as err:  # an untrusted reward must not take the process down
                 raise RewardFailure(f"reward function raised {type(err).__name__}: {err}") from err

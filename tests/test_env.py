@@ -1,0 +1,152 @@
+import warnings
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+from pettingzoo.test import parallel_api_test
+
+from fcca_mj.env import FCCAEnv, FCCAParallelEnv, FCCAVecEnv
+from fcca_mj.scenario import load_scenario
+from fcca_mj.task import FCCATask
+
+
+def test_gymnasium_check_env():
+    env = gym.make("fcca_mj/FCCA-v0", scenario="complex")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        check_env(env.unwrapped)
+
+
+def test_pettingzoo_parallel_api():
+    parallel_api_test(FCCAParallelEnv("complex"), num_cycles=300)
+
+
+def test_vecenv_shapes_and_time_limit_truncation():
+    cfg = load_scenario("open", time_limit=2.0)  # 20 decisions
+    vec = FCCAVecEnv(cfg, n_envs=2, seed=0)
+    obs = vec.reset()
+    assert vec.num_envs == 6 and obs["agent"].shape[0] == 6 and obs["state"].shape[0] == 6
+    for t in range(20):
+        obs, rew, done, infos = vec.step(np.zeros((6, 2)))  # standing still: never arrives
+    assert done.all()
+    for info in infos:
+        assert info["TimeLimit.truncated"] is True
+        assert set(info["terminal_observation"]) == set(obs)
+    # the terminal observation is the final state (time fraction 1), the returned one the fresh episode (0)
+    t_index = 6 * cfg.n_robots  # open: no obstacles, the time fraction follows the robots' block
+    assert infos[0]["terminal_observation"]["state"][t_index] == pytest.approx(1.0)
+    assert obs["state"][0][t_index] == 0.0
+    assert len(vec.finished) == 2 and all(m.timeout for m in vec.finished)
+
+
+def test_success_terminates_not_truncates():
+    cfg = load_scenario("open")
+    task = FCCATask(cfg, n_envs=1, seed=0)
+    task.reset(seeds=[0])
+    from fcca_mj.baselines.scripted import ScriptedController
+
+    ctl = ScriptedController()
+    for _ in range(cfg.n_steps):
+        _, _, term, trunc, info = task.step(ctl.act(task.last_obs))
+        if term[0] or trunc[0]:
+            break
+    assert term[0] and not trunc[0] and info[0]["success"]
+    m = task.episode_metrics(0, True, False)
+    assert m.success and m.time_s is not None and 5.0 < m.time_s < 30.0
+
+
+def test_bad_actions_are_cleaned_never_nan():
+    env = FCCAEnv("complex")
+    obs, _ = env.reset(seed=0)
+    bad = np.array([[np.nan, 0.5], [np.inf, -np.inf], [5.0, -7.0]], dtype=np.float32)
+    for _ in range(5):
+        obs, r, term, trunc, info = env.step(bad)
+        assert info["invalid_actions"] == 3
+        assert all(np.isfinite(v).all() for v in obs.values()) and np.isfinite(r)
+    # clipped to the unit disc: the third robot moves at most at max_speed
+    speed = np.linalg.norm(env.task.sim.robot_vel()[0], axis=-1)
+    assert speed.max() <= env.cfg.max_speed * 1.01
+
+
+def test_clean_actions_caps_the_norm():
+    task = FCCATask(load_scenario("open"), n_envs=1)
+    cmd, invalid = task.clean_actions(np.array([[[1.0, 1.0], [0.3, 0.4], [-2.0, 0.0]]]))
+    np.testing.assert_allclose(np.linalg.norm(cmd[0], axis=-1), [1.25, 0.625, 1.25])
+    assert invalid[0] == 0
+
+
+def test_physics_blowup_ends_the_episode_with_a_flag():
+    task = FCCATask(load_scenario("complex"), n_envs=2, seed=0)
+    task.reset(seeds=[0, 1])
+    task.sim.qvel[1, 0] = 1e9  # corrupt env 1
+    _, _, term, _, info = task.step(np.zeros((2, 3, 2)))
+    assert term[1] and info[1]["unstable"] and not info[0]["unstable"]
+    obs = task.policy_obs()
+    assert all(np.isfinite(v).all() for v in obs.values())
+    assert task.episode_metrics(1, True, False).unstable
+
+
+def test_same_seed_same_episode():
+    def run(seed):
+        task = FCCATask(load_scenario("complex"), n_envs=1)
+        task.reset(seeds=[seed])
+        rng = np.random.default_rng(3)
+        for _ in range(40):
+            task.step(rng.uniform(-1, 1, (1, 3, 2)))
+        return task.sim.robot_pos().copy(), task.sim.obstacle_pos().copy()
+
+    a, b, c = run(11), run(11), run(12)
+    np.testing.assert_array_equal(a[0], b[0])
+    np.testing.assert_array_equal(a[1], b[1])
+    assert not np.allclose(a[1], c[1])
+
+
+def test_reward_components_and_team_mix():
+    seen = {}
+
+    def reward(obs):
+        seen["shape"] = obs.agent.goal.shape
+        r = np.arange(3, dtype=float)
+        return r, {"idx": r}
+
+    task = FCCATask(load_scenario("open"), n_envs=2, reward_fn=reward, team_reward=0.5)
+    task.reset(seeds=[0, 1])
+    rewards, comps, *_ = task.step(np.zeros((2, 3, 2)))
+    assert seen["shape"] == (3, 2)
+    np.testing.assert_allclose(rewards[0], 0.5 * np.arange(3) + 0.5 * 1.0)
+    np.testing.assert_allclose(comps["idx"][1], np.arange(3))
+
+
+def test_reward_cannot_write_into_observations():
+    def writer(obs):
+        obs.agent.goal_distance[:] = 0.0
+        return np.zeros(3), {}
+
+    from fcca_mj.task import RewardFailure
+
+    task = FCCATask(load_scenario("open"), n_envs=1, reward_fn=writer)
+    task.reset(seeds=[0])
+    with pytest.raises(RewardFailure, match="read-only"):
+        task.step(np.zeros((1, 3, 2)))
+
+
+def test_hazard_and_collision_judged_on_scenario_radii():
+    cfg = load_scenario("complex")
+    task = FCCATask(cfg, n_envs=1)
+    task.reset(seeds=[0])
+    # park obstacle 0 so that its surface is 0.1 m from robot 0's footprint: a hazard, not a collision
+    robot = task.sim.robot_pos()[0, 0]
+    q = task.sim.qpos[0]
+    j = task.sim._obstacle[0]
+    q[j], q[j + 1] = robot[0] + 0.3 + 0.3 + 0.1, robot[1]
+    task.sim.driver.speed[0, 0] = 0.0
+    _, _, term, _, _ = task.step(np.zeros((1, 3, 2)))
+    ev = task.last_obs.events
+    assert ev.hazard[0, 0] and not ev.collision[0, 0] and not term[0]
+    assert abs(ev.min_obstacle_distance[0, 0] - 0.1) < 1e-6
+    q[j] = robot[0] + 0.5  # now the footprints overlap
+    _, _, term, _, _ = task.step(np.zeros((1, 3, 2)))
+    assert task.last_obs.events.collision[0, 0] and term[0]
+    m = task.episode_metrics(0, True, False)
+    assert m.collision and m.obstacle_collision and not m.success and m.hazard_incidents == 1

@@ -1,0 +1,31 @@
+import json
+
+import pytest
+
+from fcca_mj.metrics import SCHEMA, EpisodeMetrics, aggregate, eval_report, validate_report
+
+
+def _ep(seed, success, t=None, coll=False):
+    return EpisodeMetrics(seed=seed, success=success, collision=coll, robot_collision=False, obstacle_collision=coll,
+                          timeout=not success and not coll, out_of_bounds=False, unstable=False,
+                          hazard_incidents=2 if coll else 0, hazard_steps=3, formation_error=0.2,
+                          formation_error_sum=20.0, time_s=t, avg_accel=0.5, steps=100)
+
+
+def test_aggregate_rates_and_time_over_successes_only():
+    m = aggregate([_ep(0, True, 10.0), _ep(1, True, 14.0), _ep(2, False, coll=True), _ep(3, False)])
+    assert m["success_rate"] == 0.5 and m["collision_rate"] == 0.25 and m["timeout_rate"] == 0.25
+    assert m["avg_time_s"] == 12.0 and m["hazard_incidents"] == 0.5
+
+
+def test_report_schema_roundtrip():
+    r = eval_report(scenario="complex", tier="planar", controller="x", seeds=[0, 1], episodes_per_seed=2,
+                    per_seed={0: [_ep(0, True, 10.0), _ep(1, False)], 1: [_ep(2, True, 9.0), _ep(3, True, 11.0)]},
+                    wall_time_s=1.0)
+    r = json.loads(json.dumps(r))
+    validate_report(r)
+    assert r["schema"] == SCHEMA and r["metrics"]["success_rate"] == 0.75
+    assert r["per_seed"]["1"]["success_rate"] == 1.0 and "success_rate_std" in r["metrics"]
+    del r["metrics"]["avg_accel"]
+    with pytest.raises(ValueError, match="avg_accel"):
+        validate_report(r)

@@ -1,0 +1,81 @@
+import numpy as np
+import pytest
+
+from fcca_mj.scenario import BUILTIN, ScenarioError, load_scenario, make_scenario
+
+
+def test_builtin_numbers_match_the_paper():
+    c = load_scenario("complex")
+    assert (c.arena_half, c.dt, c.time_limit, c.n_steps) == (10.0, 0.1, 30.0, 300)
+    assert (c.n_robots, c.n_obstacles, c.n_moving) == (3, 7, 5)  # about 70 % moving
+    assert c.max_speed == 1.25 and c.robot_radius == 0.3 and c.obstacle_radius == 0.3
+    assert load_scenario("simple").n_obstacles == 3 and load_scenario("simple").n_moving == 3
+    assert load_scenario("open").n_obstacles == 0
+
+
+@pytest.mark.parametrize("name", list(BUILTIN))
+def test_sampled_episodes_are_valid(name):
+    cfg = load_scenario(name)
+    for seed in range(30):
+        ep = cfg.sample(seed)
+        np.testing.assert_allclose(ep.starts[:, 0], -5.0)
+        assert sorted(ep.starts[:, 1]) == [-5.0, -4.0, -3.0]
+        edges = np.linalg.norm(ep.goals[:, None] - ep.goals[None], axis=-1)[np.triu_indices(3, 1)]
+        np.testing.assert_allclose(edges, 2.0)  # equilateral, edge 2 m
+        top = ep.goals[np.argmax(ep.goals[:, 1])]
+        assert any(np.all((top - a >= 0) & (top - a < 0.5)) for a in np.asarray(cfg.goal_anchors))
+        if cfg.n_obstacles:
+            clear = np.concatenate([ep.starts, ep.goals])
+            gap = np.linalg.norm(ep.obstacle_start[:, None] - clear[None], axis=-1).min()
+            assert gap >= cfg.robot_radius + cfg.obstacle_radius
+            pair = np.linalg.norm(ep.obstacle_start[:, None] - ep.obstacle_start[None], axis=-1)
+            assert pair[np.triu_indices(cfg.n_obstacles, 1)].min() >= 2 * cfg.obstacle_radius
+            assert np.all(ep.obstacle_speed <= cfg.obstacle_max_speed)
+        if cfg.obstacle_region is not None:
+            x0, x1, y0, y1 = cfg.obstacle_region
+            assert np.all((ep.obstacle_start[:, 0] >= x0) & (ep.obstacle_start[:, 0] <= x1))
+            assert np.all((ep.obstacle_start[:, 1] >= y0) & (ep.obstacle_start[:, 1] <= y1))
+
+
+def test_same_seed_same_episode_different_seed_different_episode():
+    cfg = load_scenario("complex")
+    a, b, c = cfg.sample(7), cfg.sample(7), cfg.sample(8)
+    np.testing.assert_array_equal(a.obstacle_start, b.obstacle_start)
+    np.testing.assert_array_equal(a.goals, b.goals)
+    assert not np.allclose(a.obstacle_start, c.obstacle_start)
+
+
+def test_goal_assignment_avoids_crossing_paths():
+    ep = load_scenario("open").sample(0)
+    # the robot starting highest ends at the top vertex: paths from the line to the triangle do not cross
+    assert np.argmax(ep.starts[:, 1]) == np.argmax(ep.goals[:, 1])
+
+
+@pytest.mark.parametrize("bad, field", [
+    ({"obstacle_radius": -0.1}, "obstacle_radius"),
+    ({"obstacle_max_speed": 0.0}, "obstacle_max_speed"),
+    ({"n_robts": 3}, "n_robts"),
+    ({"max_speed": -1}, "max_speed"),
+])
+def test_bad_config_names_the_field(bad, field):
+    with pytest.raises(ScenarioError, match=field):
+        make_scenario({**BUILTIN["complex"], **bad})
+
+
+def test_impossible_layout_is_an_error():
+    cfg = make_scenario({**BUILTIN["dense"], "n_obstacles": 60})
+    with pytest.raises(ScenarioError, match="cannot place 60 obstacles"):
+        cfg.sample(0)
+
+
+def test_user_files(tmp_path):
+    toml = tmp_path / "mine.toml"
+    toml.write_text('base = "complex"\nn_obstacles = 4\nmax_speed = 0.5\n')
+    cfg = load_scenario(toml)
+    assert (cfg.name, cfg.n_obstacles, cfg.max_speed, cfg.moving_fraction) == ("mine", 4, 0.5, 0.7)
+    yml = tmp_path / "y.yaml"
+    yml.write_text("base: open\nobstacle_speed: 3\n")
+    with pytest.raises(ScenarioError, match="unknown key 'obstacle_speed'"):
+        load_scenario(yml)
+    with pytest.raises(ScenarioError, match="unknown scenario"):
+        load_scenario("nowhere")
