@@ -24,9 +24,6 @@ from pathlib import Path
 from fcca_mj import PROMPTS
 from fcca_mj.observe import prompt_context
 
-STAGES = ("initial", "feedback", "execution_error")
-
-
 class PromptError(ValueError):
     """A template that cannot be loaded or rendered; the message names the template and the placeholder."""
 

@@ -75,7 +75,8 @@ def fenced_blocks(text: str) -> list[Fence]:
             body.append(line[strip:])
             j += 1
         lang = info.split()[0].lower() if info else ""
-        blocks.append(Fence(lang=lang, code="\n".join(body), line=i + 1, closed=closed))
+        code = "\n".join(body) + "\n" if body else ""  # each content line keeps its newline
+        blocks.append(Fence(lang=lang, code=code, line=i + 1, closed=closed))
         i = j + 1
     return blocks
 

@@ -1,0 +1,26 @@
+"""Iteration 0 of the paper's Algorithm 1: "reach the destination" (progress plus a goal bonus)."""
+
+WEIGHTS = {
+    "progress": 10.0,  # per metre of progress toward the own goal (<= 1.25 per step at full speed)
+    "goal": 2.0,  # per step while the agent is within the goal tolerance
+}
+
+
+def reward_progress(obs):
+    return obs.previous.goal_distance - obs.agent.goal_distance
+
+
+def reward_goal(obs):
+    return 1.0 * obs.events.reached
+
+
+TERMS = {
+    "progress": reward_progress,
+    "goal": reward_goal,
+}
+
+
+def compute_reward(obs):
+    components = {name: WEIGHTS[name] * term(obs) for name, term in TERMS.items()}
+    reward = sum(components.values())
+    return reward, components
