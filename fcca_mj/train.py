@@ -117,7 +117,8 @@ class PlateauRule:
 class TrainMonitor(BaseCallback):
     """Progress bar, CSV log, periodic evaluation, checkpoints and the stopping rule."""
 
-    def __init__(self, cfg: TrainConfig, run: Path, vec: FCCAVecEnv, start_steps: int = 0, state: dict | None = None):
+    def __init__(self, cfg: TrainConfig, run: Path, vec: FCCAVecEnv, start_steps: int = 0, state: dict | None = None,
+                 progress: bool = True):
         super().__init__()
         self.cfg, self.run, self.vec = cfg, run, vec
         self.n_agents = vec.n_agents
@@ -131,7 +132,8 @@ class TrainMonitor(BaseCallback):
         self.recent_returns: list[float] = []
         self.losses: list[float] = []
         self.stop_reason = "budget"
-        self.bar = tqdm(total=cfg.total_steps, initial=start_steps, unit="step", desc="train", dynamic_ncols=True)
+        self.bar = tqdm(total=cfg.total_steps, initial=start_steps, unit="step", desc="train", dynamic_ncols=True,
+                        disable=not progress, mininterval=1.0)
         self.t0 = time.perf_counter()
         self.log_path = run / "train_log.csv"
         new = not self.log_path.exists()
@@ -268,9 +270,7 @@ def train(cfg: TrainConfig, out: str | Path, resume: bool = False, progress: boo
         if cfg.init_from:
             model.set_parameters(str(resolve_policy(cfg.init_from)), exact_match=True, device="cpu")
         start = 0
-    monitor = TrainMonitor(cfg, run, vec, start_steps=start, state=state)
-    if not progress:
-        monitor.bar.disable = True
+    monitor = TrainMonitor(cfg, run, vec, start_steps=start, state=state, progress=progress)
     write_json_atomic(run / "status.json", {"state": "running", "env_steps": start})
     t0 = time.perf_counter()
     remaining = cfg.total_steps * vec.n_agents - model.num_timesteps
