@@ -72,6 +72,20 @@ def cmd_eval(args) -> int:
 
 
 # -- train --------------------------------------------------------------------------------------------
+def _parse_sets(items: list[str] | None) -> dict:
+    """--set KEY=VALUE pairs; VALUE is read as JSON where it parses (numbers, true/false), else as a string."""
+    out = {}
+    for item in items or []:
+        key, sep, value = item.partition("=")
+        if not sep or not key:
+            raise CLIError(f"--set {item!r}: expected KEY=VALUE, e.g. --set n_epochs=5")
+        try:
+            out[key] = json.loads(value)
+        except json.JSONDecodeError:
+            out[key] = value
+    return out
+
+
 def cmd_train(args) -> int:
     from fcca_mj.train import make_config, train
 
@@ -80,6 +94,7 @@ def cmd_train(args) -> int:
                                      init_from=args.init_from, encoder=args.encoder).items() if v is not None}
     if args.total_steps is not None:
         _positive("total-steps", args.total_steps)
+    kwargs.update(_parse_sets(args.set))
     reward = Path(kwargs.get("reward", REWARDS / "human"))
     if not (reward / "reward.py").exists() and not (reward.suffix == ".py" and reward.exists()):
         raise CLIError(f"--reward {reward}: no reward.py there; give a directory holding reward.py "
@@ -139,6 +154,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default=None, help="run directory (default: runs/<reward>_<scenario>_s<seed>)")
     p.add_argument("--init-from", default=None, help="warm-start from this run or policy.zip")
     p.add_argument("--resume", action="store_true", help="continue an interrupted run in --out")
+    p.add_argument("--set", action="append", metavar="KEY=VALUE",
+                   help="any other training setting (see fcca_mj.train.TrainConfig), e.g. --set n_epochs=5")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=cmd_train)
 

@@ -377,12 +377,19 @@ class _Budget(threading.local):
     deadline = math.inf  # per thread: thread_time() is per thread
 
 
+TICKS_PER_CLOCK_READ = 64  # a loop is checked every 64 iterations: reading the CPU clock costs more than a tick
+
+
 def _make_tick(budget: _Budget):
     clock = _clock
+    count = [0]
 
     def _tick_():
-        if clock() > budget.deadline:
-            raise RewardTimeout()
+        count[0] += 1
+        if count[0] >= TICKS_PER_CLOCK_READ:
+            count[0] = 0
+            if clock() > budget.deadline:
+                raise RewardTimeout()
         return True
     return _tick_
 

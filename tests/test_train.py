@@ -1,0 +1,119 @@
+"""Training: learns something measurable on `open`, fails cleanly, resumes after a kill."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from fcca_mj import REWARDS
+from fcca_mj.evaluate import policy_actor, run_episodes
+from fcca_mj.metrics import aggregate
+from fcca_mj.scenario import load_scenario
+from fcca_mj.train import PlateauRule, TrainError, load_policy, make_config, train
+
+TINY = dict(n_envs=8, n_steps=64, batch_size=512, n_epochs=4, eval_episodes=8, final_eval_episodes=20)
+
+
+@pytest.mark.slow
+def test_short_training_on_open_beats_the_untrained_policy(tmp_path):
+    cfg = make_config(reward=str(REWARDS / "goal_only"), scenario="open", total_steps=40_000, eval_every=10_000,
+                      patience=50, **{**TINY, "n_envs": 16})
+    status = train(cfg, tmp_path / "run", progress=False)
+    assert status["state"] == "finished"
+    trained = json.loads((tmp_path / "run" / "eval.json").read_text())["metrics"]
+    # the untrained policy on the same evaluation episodes
+    from stable_baselines3 import PPO
+
+    from fcca_mj.env import FCCAVecEnv
+    from fcca_mj.policy import CTDEPolicy
+
+    fresh = PPO(CTDEPolicy, FCCAVecEnv("open", n_envs=2), seed=1, device="cpu")
+    untrained = aggregate(run_episodes(load_scenario("open"), "planar", policy_actor(fresh), [0], 20,
+                                       progress=False)[0])
+    assert untrained["success_rate"] <= 0.1
+    assert trained["success_rate"] >= 0.6, trained
+    assert trained["success_rate"] >= untrained["success_rate"] + 0.5
+
+
+def test_reward_that_fails_in_training_ends_the_run_cleanly(tmp_path):
+    reward = tmp_path / "reward.py"
+    # passes validation (sample goals lie within 8 m per axis, so closer than 11.4 m), then returns NaN
+    # at the start of every training episode (the goals are 12-15 m away)
+    reward.write_text(
+        "def compute_reward(obs):\n"
+        "    if obs.agent.goal_distance.min() > 11.5:\n"
+        "        return np.zeros(3) + np.log(-1.0 * np.ones(3)), {}\n"
+        "    return np.zeros(3), {}\n")
+    cfg = make_config(reward=str(reward), scenario="open", total_steps=2000, eval_every=1000, **TINY)
+    status = train(cfg, tmp_path / "run", progress=False)
+    assert status["state"] == "failed" and "non-finite" in status["error"]
+    saved = json.loads((tmp_path / "run" / "status.json").read_text())
+    assert saved["state"] == "failed"
+    assert not (tmp_path / "run" / "policy.zip").exists()  # no half-made result
+
+
+def test_bad_inputs_are_clear_errors(tmp_path):
+    with pytest.raises(TrainError, match="total_steps"):
+        make_config(total_steps=-5)
+    with pytest.raises(TrainError, match="unknown key 'epochs'"):
+        make_config(epochs=3)
+    with pytest.raises(FileNotFoundError, match="nowhere"):
+        train(make_config(reward=str(tmp_path / "nowhere")), tmp_path / "run")
+
+
+def _cli(*args, **kw):
+    return subprocess.run([sys.executable, "-m", "fcca_mj.cli", *args], capture_output=True, text=True, **kw)
+
+
+def test_cli_errors_exit_nonzero(tmp_path):
+    r = _cli("train", "--reward", str(tmp_path / "missing"), "--out", str(tmp_path / "x"))
+    assert r.returncode == 2 and "no reward.py there" in r.stderr
+    r = _cli("train", "--scenario", "moon", "--out", str(tmp_path / "x"))
+    assert r.returncode == 2 and "unknown scenario 'moon'" in r.stderr
+    r = _cli("train", "--total-steps", "-3", "--out", str(tmp_path / "x"))
+    assert r.returncode == 2 and "--total-steps must be a positive integer" in r.stderr
+    assert not (tmp_path / "x").exists()
+
+
+@pytest.mark.slow
+def test_killed_run_resumes_from_its_checkpoint(tmp_path):
+    out = tmp_path / "run"
+    args = ["train", "--reward", str(REWARDS / "goal_only"), "--scenario", "open", "--total-steps", "12000",
+            "--n-envs", "4", "--out", str(out), "--quiet", "--set", "n_steps=64", "--set", "batch_size=256",
+            "--set", "n_epochs=2", "--set", "eval_every=2000", "--set", "eval_episodes=4",
+            "--set", "final_eval_episodes=8"]
+    proc = subprocess.Popen([sys.executable, "-m", "fcca_mj.cli", *args], stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)
+    state = out / "checkpoints" / "state.json"
+    deadline = time.time() + 240
+    while time.time() < deadline and not (state.exists() and json.loads(state.read_text())["env_steps"] >= 4000):
+        time.sleep(0.5)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    done_before = json.loads(state.read_text())["env_steps"]
+    assert 4000 <= done_before < 12000
+    assert not (out / "eval.json").exists()
+    r = _cli("train", *args[1:], "--resume")
+    assert r.returncode == 0, r.stderr[-2000:]
+    status = json.loads((out / "status.json").read_text())
+    assert status["state"] == "finished" and status["env_steps"] >= 12000
+    log = (out / "train_log.csv").read_text().splitlines()
+    steps = [int(line.split(",")[0]) for line in log[1:]]
+    assert steps == sorted(steps) and steps[0] <= done_before < steps[-1]  # the log continued, not restarted
+    load_policy(out)
+
+
+def test_plateau_rule():
+    rule = PlateauRule(patience=3, min_delta=0.01, loss_tolerance=0.1)
+    improving = [rule.update(s, -0.01) for s in (0.1, 0.2, 0.3, 0.4, 0.5, 0.6)]
+    assert not any(improving)
+    flat = [rule.update(0.6, -0.01) for _ in range(3)]
+    assert flat[-1] is True
+    moving_loss = PlateauRule(3, 0.01, 0.1)
+    assert not any(moving_loss.update(0.5, -0.01 * (1 + i)) for i in range(8))
