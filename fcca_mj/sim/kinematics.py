@@ -73,15 +73,16 @@ TURTLEBOT = DiffDriveGeometry(wheel_radius=0.035, track=0.23)
 
 def mecanum_ik(vx, vy, wz, geom: MecanumGeometry = MECANUM) -> np.ndarray:
     """Body velocity (vx, vy [m/s], wz [rad/s]), broadcastable arrays -> wheel speeds (..., 4) [rad/s]."""
-    vx, vy, wz = np.broadcast_arrays(np.asarray(vx, float), np.asarray(vy, float), np.asarray(wz, float))
+    vx, vy, wz = np.asarray(vx, float), np.asarray(vy, float), np.asarray(wz, float)
     lw = geom.lever * wz
-    out = np.stack([vx - vy - lw, vx + vy + lw, vx + vy - lw, vx - vy + lw], axis=-1)
+    diff, summ = vx - vy, vx + vy
+    out = np.stack(np.broadcast_arrays(diff - lw, summ + lw, summ - lw, diff + lw), axis=-1)
     out /= geom.wheel_radius
     return out
 
 
 def mecanum_fk(wheels, geom: MecanumGeometry = MECANUM) -> np.ndarray:
-    """Wheel speeds (..., 4) [rad/s] -> body velocity (..., 3) = (vx, vy, wz), the least-squares inverse of mecanum_ik."""
+    """Wheel speeds (..., 4) [rad/s] -> body velocity (..., 3) = (vx, vy, wz): least-squares inverse of mecanum_ik."""
     w = np.asarray(wheels, float)
     fl, fr, rl, rr = w[..., 0], w[..., 1], w[..., 2], w[..., 3]
     r = geom.wheel_radius
@@ -93,9 +94,11 @@ def mecanum_fk(wheels, geom: MecanumGeometry = MECANUM) -> np.ndarray:
 
 def diff_drive_ik(v, omega, geom: DiffDriveGeometry = TURTLEBOT) -> np.ndarray:
     """Unicycle command (v [m/s], omega [rad/s]) -> wheel speeds (..., 2) = (left, right) [rad/s]."""
-    v, omega = np.broadcast_arrays(np.asarray(v, float), np.asarray(omega, float))
+    v, omega = np.asarray(v, float), np.asarray(omega, float)
     half = 0.5 * geom.track * omega
-    return np.stack([v - half, v + half], axis=-1) / geom.wheel_radius
+    out = np.stack(np.broadcast_arrays(v - half, v + half), axis=-1)
+    out /= geom.wheel_radius
+    return out
 
 
 def diff_drive_fk(wheels, geom: DiffDriveGeometry = TURTLEBOT) -> np.ndarray:
