@@ -14,12 +14,14 @@ for any gain. All envs are stepped by one `mujoco.batch.Batch` call.
 
 from __future__ import annotations
 
+import functools
 from typing import Sequence
 
 import mujoco
 import numpy as np
 from mujoco import batch as mjbatch
 
+from fcca_mj import MODELS
 from fcca_mj.scenario import Episode, ScenarioConfig
 from fcca_mj.sim.base import Sim
 from fcca_mj.sim.obstacles import PatrolDriver
@@ -27,12 +29,16 @@ from fcca_mj.sim.obstacles import PatrolDriver
 PHYSICS_DT = 0.02  # [s]
 TIME_CONSTANT = 0.05  # velocity-tracking time constant of the actuators [s]
 YAW_HOLD_GAIN = 5.0  # robots hold heading 0: yaw rate command = -gain * yaw [1/s]
-ROBOT_MASS = 6.0  # [kg], the Mecanum robot's total mass (models/mecanum/README.md)
-OBSTACLE_MASS = 1.0  # [kg], TurtleBot3 Burger-like
 ROBOT_HALF_SIZE = 0.125  # chassis half edge: footprint diagonal 0.35 m
 OBSTACLE_RADIUS = 0.175  # physical radius [m]
 HEIGHT = 0.1
 MAX_SPEED_SANITY = 50.0  # any body faster than this has blown up [m/s]
+
+
+@functools.lru_cache(maxsize=None)
+def model_mass(name: str) -> float:
+    """Total mass of models/<name>/robot.xml: the MJCF stays the one source of truth for both tiers."""
+    return float(mujoco.MjModel.from_xml_path(str(MODELS / name / "robot.xml")).body_mass.sum())
 
 
 def _add_planar_body(spec: mujoco.MjSpec, name: str, mass: float, geom: dict, max_force: float,
@@ -62,18 +68,19 @@ def build_planar_model(cfg: ScenarioConfig) -> mujoco.MjModel:
     spec.worldbody.add_geom(type=mujoco.mjtGeom.mjGEOM_PLANE, size=[cfg.arena_half, cfg.arena_half, 0.1],
                             rgba=[0.85, 0.85, 0.85, 1], contype=0, conaffinity=0)
     h = ROBOT_HALF_SIZE
-    robot_izz = ROBOT_MASS * (2 * h) ** 2 / 6
+    robot_mass, obstacle_mass = model_mass("mecanum"), model_mass("turtlebot")
+    robot_izz = robot_mass * (2 * h) ** 2 / 6
     for i in range(cfg.n_robots):
-        _add_planar_body(spec, f"robot{i}", ROBOT_MASS,
+        _add_planar_body(spec, f"robot{i}", robot_mass,
                          dict(type=mujoco.mjtGeom.mjGEOM_BOX, size=[h, h, 0.05], rgba=[0.2, 0.4, 0.9, 1]),
-                         max_force=ROBOT_MASS * cfg.max_accel, max_torque=robot_izz * 20.0, inertia_z=robot_izz)
+                         max_force=robot_mass * cfg.max_accel, max_torque=robot_izz * 20.0, inertia_z=robot_izz)
     r = OBSTACLE_RADIUS
-    obstacle_izz = OBSTACLE_MASS * r**2 / 2
+    obstacle_izz = obstacle_mass * r**2 / 2
     for j in range(cfg.n_obstacles):
         # obstacles: acceleration limited like the robots, turning as the unicycle driver commands
-        _add_planar_body(spec, f"obstacle{j}", OBSTACLE_MASS,
+        _add_planar_body(spec, f"obstacle{j}", obstacle_mass,
                          dict(type=mujoco.mjtGeom.mjGEOM_CYLINDER, size=[r, 0.1, 0], rgba=[0.9, 0.3, 0.2, 1]),
-                         max_force=OBSTACLE_MASS * 2.5, max_torque=obstacle_izz * 20.0, inertia_z=obstacle_izz)
+                         max_force=obstacle_mass * 2.5, max_torque=obstacle_izz * 20.0, inertia_z=obstacle_izz)
     return spec.compile()
 
 
