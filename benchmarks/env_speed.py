@@ -1,8 +1,10 @@
 """Env step rate over the raw MuJoCo step rate, measured in one run on the same model.
 
 ratio = achieved env-step rate / (1 / (substeps x raw mj_step time)), where the raw
-time is one `mujoco.mj_step` of the same compiled model on one MjData. A ratio of 1
-means the env costs nothing beyond its physics. Prints JSON; targets (issue #2):
+time is one `mujoco.mj_step` of the same compiled model on one MjData, replaying the
+states the env itself visited (held controls included), so both sides run the same
+physics. A ratio of 1 means the env costs nothing beyond its physics. The env is
+driven by the scripted controller so that episodes have their normal length. Prints JSON; targets (issue #2):
 planar_ratio >= 0.5 and planar_env_steps_per_s >= 5000 (complex: 3 robots, 7 obstacles),
 wheeled_ratio >= 0.8.
 
@@ -18,44 +20,66 @@ import time
 import mujoco
 import numpy as np
 
+from fcca_mj.baselines.scripted import ScriptedController
+from fcca_mj.reward_api import load_reward
 from fcca_mj.scenario import load_scenario
 from fcca_mj.task import FCCATask
 
 
-def raw_step_time(model: mujoco.MjModel, seconds: float) -> float:
+def record_states(task: FCCATask, decisions: int, actor) -> list[np.ndarray]:
+    """Integration states of env 0 (with its controls) at the start of each decision of a real rollout."""
+    spec = mujoco.mjtState.mjSTATE_INTEGRATION
+    states = []
+    task.reset()
+    for _ in range(decisions):
+        _, _, term, trunc, _ = task.step(actor(task))
+        data = task.sim.batch.get_data(0)  # the state after the decision = the start of the next one
+        state = np.empty(mujoco.mj_stateSize(task.sim.model, spec))
+        mujoco.mj_getState(task.sim.model, data, state, spec)
+        states.append(state)
+        done = np.flatnonzero(term | trunc)
+        if len(done):
+            task.reset(done)
+    return states
+
+
+def raw_step_time(model: mujoco.MjModel, states: list[np.ndarray], substeps: int, seconds: float) -> float:
+    """Seconds per raw mj_step, replaying the recorded decisions: the same physics the env ran."""
+    spec = mujoco.mjtState.mjSTATE_INTEGRATION
     data = mujoco.MjData(model)
-    rng = np.random.default_rng(0)
-    data.ctrl[:] = rng.uniform(-0.5, 0.5, model.nu)
-    mujoco.mj_step(model, data, 100)  # warm-up
     n, t0 = 0, time.perf_counter()
     while time.perf_counter() - t0 < seconds:
-        mujoco.mj_step(model, data, 200)
-        n += 200
+        for state in states:
+            mujoco.mj_setState(model, data, state, spec)  # restores qpos, qvel, act and the held controls
+            mujoco.mj_step(model, data, substeps)
+        n += len(states) * substeps
     return (time.perf_counter() - t0) / n
 
 
-def env_rate(task: FCCATask, seconds: float) -> float:
+def env_rate(task: FCCATask, seconds: float, actor) -> float:
     """Env steps per second of the full env step: physics, events, observations, reward, policy inputs."""
-    rng = np.random.default_rng(0)
-    actions = rng.uniform(-1, 1, (64, task.n_envs, task.n, 2))
     task.reset()
-    steps, t0, k = 0, time.perf_counter(), 0
+    steps, t0 = 0, time.perf_counter()
     while time.perf_counter() - t0 < seconds:
-        _, _, term, trunc, _ = task.step(actions[k % 64])
+        _, _, term, trunc, _ = task.step(actor(task))
         task.policy_obs()
         done = np.flatnonzero(term | trunc)
         if len(done):
             task.reset(done)
         steps += task.n_envs
-        k += 1
     return steps / (time.perf_counter() - t0)
 
 
-def measure(tier: str, n_envs: int, seconds: float) -> dict:
+def measure(tier: str, n_envs: int, seconds: float, reward: str | None) -> dict:
+    """Rate of the env driven by the scripted controller (episodes of normal length), raw physics replayed."""
     cfg = load_scenario("complex")
-    task = FCCATask(cfg, tier, n_envs=n_envs, seed=0)
-    raw = raw_step_time(task.sim.model, seconds)
-    rate = env_rate(task, seconds)
+    reward_fn = load_reward(reward) if reward else None
+    task = FCCATask(cfg, tier, n_envs=n_envs, seed=0, reward_fn=reward_fn)
+    ctl = ScriptedController()
+    actor = lambda t: ctl.act(t.last_obs)  # noqa: E731
+    states = record_states(task, 100, actor)
+    rate = env_rate(task, seconds, actor)
+    raw = raw_step_time(task.sim.model, states, task.sim.substeps, seconds)
     ideal = 1.0 / (task.sim.substeps * raw)
     return {"env_steps_per_s": rate, "raw_mj_step_us": raw * 1e6, "substeps": task.sim.substeps,
             "ideal_env_steps_per_s": ideal, "ratio": rate / ideal, "n_envs": n_envs}
@@ -66,12 +90,14 @@ def main() -> None:
     ap.add_argument("--seconds", type=float, default=3.0)
     ap.add_argument("--n-envs", type=int, default=16)
     ap.add_argument("--tiers", nargs="+", default=["planar", "wheeled"])
+    ap.add_argument("--reward", default=None,
+                    help="reward file to include in the env step (default: the task's built-in placeholder)")
     ap.add_argument("--out", default=None)
     args = ap.parse_args()
-    out: dict = {"scenario": "complex", "n_envs": args.n_envs}
+    out: dict = {"scenario": "complex", "n_envs": args.n_envs, "reward": args.reward or "placeholder"}
     for tier in args.tiers:
-        batched = measure(tier, args.n_envs, args.seconds)
-        single = measure(tier, 1, args.seconds)
+        batched = measure(tier, args.n_envs, args.seconds, args.reward)
+        single = measure(tier, 1, args.seconds, args.reward)
         out[f"{tier}_env_steps_per_s"] = batched["env_steps_per_s"]
         out[f"{tier}_ratio"] = batched["ratio"]
         out[f"{tier}_single_env_steps_per_s"] = single["env_steps_per_s"]

@@ -62,6 +62,8 @@ def cmd_eval(args) -> int:
 
         actor, name = policy_actor(load_policy(args.policy)), f"ppo:{Path(args.policy).parent.name or args.policy}"
     else:
+        if args.margin is not None and args.controller != "orca-f":
+            raise CLIError("--margin applies to --controller orca-f only")
         kwargs = {"safety_margin": args.margin} if args.margin is not None else {}
         ctl = make_controller(args.controller, **kwargs)
         actor, name = controller_actor(ctl), getattr(ctl, "label", ctl.name)
@@ -124,6 +126,153 @@ def cmd_scenario_show(args) -> int:
     return 0
 
 
+# -- tune / report ------------------------------------------------------------------------------------
+TUNE_OPTIONS = ("run", "designer", "model", "base_url", "replay_from", "max_attempts", "iterations", "candidates",
+                "total_steps", "eta", "init_iterations", "init_scenario", "scenario", "start_reward", "tier", "seed",
+                "eval_episodes", "backend", "workers", "runs_root")
+
+
+def _train_overrides(items: list[str] | None) -> dict | None:
+    """`--train key=value` (value parsed as JSON, else kept as a string) -> dict."""
+    if not items:
+        return None
+    out = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key:
+            raise CLIError(f"--train {item!r}: write KEY=VALUE, e.g. --train n_envs=4")
+        try:
+            out[key] = json.loads(value)
+        except json.JSONDecodeError:
+            out[key] = value
+    return out
+
+
+def cmd_tune(args) -> int:
+    from fcca_mj.designers import DesignerError
+    from fcca_mj.tune import TuneError, make_tune_config, resume_config, tune
+
+    options = {name: getattr(args, name) for name in TUNE_OPTIONS}
+    options["train_overrides"] = _train_overrides(args.train)
+    try:
+        if args.resume:
+            path = Path(args.resume)
+            if args.root:
+                raise CLIError("--root does not go with --resume (the run directory is given)")
+            cfg = resume_config(path, **options)
+            if path.resolve().name != cfg.run:
+                raise CLIError(f"--resume {path}: the directory is named {path.resolve().name!r} but its run.json "
+                               f"is run {cfg.run!r}; rename it back")
+            tune(cfg, root=path.resolve().parent, resume=True)
+        else:
+            if not args.run:
+                raise CLIError("--run NAME is required (or --resume rewards/<run> to continue one)")
+            cfg = make_tune_config(**{k: v for k, v in options.items() if v is not None})
+            tune(cfg, root=args.root)
+    except (TuneError, DesignerError) as err:
+        raise CLIError(str(err)) from None
+    return 0
+
+
+def cmd_report(args) -> int:
+    from fcca_mj.report import write_report
+    from fcca_mj.tune import TuneError
+
+    try:
+        paths = write_report(args.run_dir, baseline=args.baseline, out=args.out)
+    except TuneError as err:
+        raise CLIError(str(err)) from None
+    for path in paths.values():
+        print(f"wrote {path}")
+    return 0
+
+
+# -- render / sim2sim / export (pre-deployment) -----------------------------------------------------------
+def _pick_actor(args, cfg, pert=None):
+    """(actor, name) from --policy (.zip, run directory or .onnx) or --controller."""
+    from fcca_mj.baselines import make_controller
+    from fcca_mj.deploy import ObsParams
+    from fcca_mj.evaluate import controller_actor
+    from fcca_mj.sim2sim import MeasuredActor, load_actor
+
+    if (args.policy is None) == (args.controller is None):
+        raise CLIError("give exactly one of --policy PATH or --controller NAME")
+    if args.policy is not None:
+        act, name, _ = load_actor(args.policy)
+        return MeasuredActor(act, ObsParams.from_scenario(cfg), pert), name
+    if pert is not None and (pert.observes or pert.latency):
+        raise CLIError("--perturb with observation noise or latency needs --policy (controllers read the true state)")
+    kwargs = {"safety_margin": args.margin} if args.margin is not None else {}
+    ctl = make_controller(args.controller, **kwargs)
+    return controller_actor(ctl), getattr(ctl, "label", ctl.name)
+
+
+def cmd_render(args) -> int:
+    from fcca_mj.evaluate import episode_seed
+    from fcca_mj.render import RenderError, render_episode
+    from fcca_mj.sim2sim import Perturbation, Sim2SimError, apply_physics, scenario_for
+
+    try:
+        pert = Perturbation.parse(args.perturb)
+        cfg = scenario_for(_scenario(args.scenario), pert)
+        actor, name = _pick_actor(args, cfg, pert)
+        if args.out is None and args.trajectory is None:
+            raise CLIError("give --out VIDEO.mp4 and/or --trajectory PLOT.png")
+        seed = episode_seed(args.seed, args.episode)
+        res = render_episode(cfg, args.tier, actor, seed, args.out, trajectory=args.trajectory, width=args.width,
+                             height=args.height, fps=args.fps, camera=args.camera, max_steps=args.max_steps,
+                             progress=not args.quiet, title=f"{name}: {cfg.name} / {args.tier}, seed {args.seed} "
+                             f"episode {args.episode}", task_hook=lambda task: apply_physics(task, pert),
+                             quality=args.quality)
+    except (RenderError, Sim2SimError) as err:
+        raise CLIError(str(err)) from None
+    m = res["metrics"]
+    outcome = "success" if m.success else ("collision" if m.collision else ("timeout" if m.timeout else "cut short"))
+    print(f"{name} on {cfg.name}/{args.tier}, episode seed {seed}: {outcome} after {m.steps} decisions, "
+          f"formation error {m.formation_error:.3f}" + (f", {m.time_s:.1f} s" if m.time_s else ""))
+    if res["video"]:
+        print(f"video: {res['video']} ({res['frames']} frames, {args.width}x{args.height} @ {args.fps:g} fps, "
+              f"H.264; {res['backend']}, {res['quality']} quality, {res['render_fps']:.1f} frames/s)")
+    if res["trajectory"]:
+        print(f"trajectory: {res['trajectory']}")
+    return 0
+
+
+def cmd_sim2sim(args) -> int:
+    from fcca_mj.sim2sim import Perturbation, Sim2SimError, Thresholds, format_report, policy_scenario, run_sim2sim
+
+    _positive("episodes", args.episodes)
+    try:
+        pert = Perturbation.parse(args.perturb)
+        thr = Thresholds(success_drop=args.max_success_drop, formation_rise=args.max_formation_rise,
+                         min_success=args.min_success)
+        cfg = _scenario(args.scenario or policy_scenario(args.policy) or "complex")
+        report = run_sim2sim(args.policy, cfg, episodes=args.episodes, seed=args.seed, perturbation=pert,
+                             thresholds=thr, n_envs=args.n_envs, progress=not args.quiet, out=args.json_out)
+    except Sim2SimError as err:
+        raise CLIError(str(err)) from None
+    print(format_report(report))
+    if args.json_out:
+        print(f"report written to {args.json_out}")
+    return 0 if report["passed"] else 1
+
+
+def cmd_export(args) -> int:
+    from fcca_mj.evaluate import write_json_atomic
+    from fcca_mj.export import ExportError, export_onnx, format_export
+
+    try:
+        report = export_onnx(args.policy, args.out, scenario=args.scenario, opset=args.opset)
+    except ExportError as err:
+        print(f"fcca-mj export: {err}", file=sys.stderr)
+        return 1
+    print(format_export(report))
+    if args.json_out:
+        write_json_atomic(args.json_out, report)
+        print(f"report written to {args.json_out}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="fcca-mj", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -159,6 +308,40 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=cmd_train)
 
+    p = sub.add_parser("tune", help="the LLM reward-design loop (Algorithms 1 and 2), K candidates per iteration")
+    p.add_argument("--designer", default=None, choices=["scripted", "anthropic", "openai", "replay"],
+                   help="who writes the rewards (default: scripted, the offline non-LLM baseline)")
+    p.add_argument("--run", default=None, help="run name: rewards/<run>/ (and runs/<run>/ for training dirs)")
+    p.add_argument("--iterations", type=int, default=None, help="total iterations, both phases (default 5)")
+    p.add_argument("--candidates", type=int, default=None, help="K reward candidates per iteration (default 1)")
+    p.add_argument("--total-steps", type=int, default=None, help="environment-step budget per candidate")
+    p.add_argument("--model", default=None, help="LLM model (default: $FCCA_MODEL or the designer's default)")
+    p.add_argument("--base-url", default=None, help="API base URL (openai: e.g. http://localhost:8000/v1)")
+    p.add_argument("--replay-from", default=None, help="replay designer: a stored run directory")
+    p.add_argument("--max-attempts", type=int, default=None, help="design attempts per candidate (default 3)")
+    p.add_argument("--eta", type=float, default=None, help="Algorithm 1 success threshold (default 0.8)")
+    p.add_argument("--init-iterations", type=int, default=None, help="at most this many Algorithm 1 iterations")
+    p.add_argument("--init-scenario", default=None, help="Algorithm 1 scenario (default simple)")
+    p.add_argument("--scenario", default=None, help="Algorithm 2 scenario (default complex)")
+    p.add_argument("--start-reward", default=None, help="reward dir/file used as iteration 0 (e.g. rewards/goal_only)")
+    p.add_argument("--tier", default=None, choices=["planar", "wheeled"])
+    p.add_argument("--seed", type=int, default=None)
+    p.add_argument("--eval-episodes", type=int, default=None, help="evaluation episodes per candidate (default 20)")
+    p.add_argument("--backend", default=None, choices=["local", "ray"], help="local processes or a Ray cluster")
+    p.add_argument("--workers", type=int, default=None, help="parallel local candidates (default: CPU count)")
+    p.add_argument("--train", action="append", default=None, metavar="KEY=VALUE",
+                   help="a training override (TrainConfig field), e.g. --train n_envs=4; repeatable")
+    p.add_argument("--root", default=None, help="rewards root (default: $FCCA_REWARDS_DIR or <repo>/rewards)")
+    p.add_argument("--runs-root", default=None, help="training runs root (default: $FCCA_RUNS_DIR or <repo>/runs)")
+    p.add_argument("--resume", default=None, metavar="REWARDS/RUN", help="continue a stopped run where it stopped")
+    p.set_defaults(func=cmd_tune)
+
+    p = sub.add_parser("report", help="Table I (report.md) and plots of a tuning run")
+    p.add_argument("run_dir", help="rewards/<run>")
+    p.add_argument("--baseline", default=None, help="a training run of the human reward (runs/...) to compare")
+    p.add_argument("--out", default=None, help="output directory (default: the run directory)")
+    p.set_defaults(func=cmd_report)
+
     p = sub.add_parser("scenario", help="inspect scenarios")
     ssub = p.add_subparsers(dest="scenario_command", required=True)
     s = ssub.add_parser("show", help="print a scenario's config and draw one sampled layout")
@@ -166,6 +349,51 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--out", default=None, help="PNG of the layout")
     s.set_defaults(func=cmd_scenario_show)
+
+    p = sub.add_parser("render", help="headless MP4 (H.264) and/or trajectory plot of one episode")
+    p.add_argument("--policy", default=None, help="policy.zip, a run directory or an exported .onnx")
+    p.add_argument("--controller", default=None, choices=["scripted", "orca-f", "apf"])
+    p.add_argument("--margin", type=float, default=None, help="ORCA-F safety margin [m]")
+    p.add_argument("--scenario", default="complex", help="open | simple | complex | dense | a .toml/.yaml file")
+    p.add_argument("--tier", default="wheeled", choices=["planar", "wheeled"])
+    p.add_argument("--seed", type=int, default=0, help="evaluation seed (episode seed = episode_seed(seed, episode))")
+    p.add_argument("--episode", type=int, default=0, help="episode index within that seed")
+    p.add_argument("--out", default=None, help="video file (.mp4)")
+    p.add_argument("--trajectory", default=None, help="trajectory plot (.png), formation drawn every second")
+    p.add_argument("--camera", default="top", choices=["top", "perspective", "follow"])
+    p.add_argument("--width", type=int, default=640)
+    p.add_argument("--height", type=int, default=480)
+    p.add_argument("--fps", type=float, default=10.0, help="playback rate; one frame per 0.1 s decision (10 = real time)")
+    p.add_argument("--max-steps", type=int, default=None, help="stop after this many decisions")
+    p.add_argument("--quality", default="auto", choices=["auto", "full", "fast"],
+                   help="full: 4x MSAA + floor reflection; fast: neither; auto: fast on a software rasterizer")
+    p.add_argument("--perturb", nargs="*", default=None, metavar="KEY=VALUE", help="as for sim2sim")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_render)
+
+    p = sub.add_parser("sim2sim", help="pre-deployment gate: planar vs wheeled (+ perturbations); exit 0 pass, 1 fail")
+    p.add_argument("--policy", required=True, help="policy.zip, a run directory or an exported .onnx")
+    p.add_argument("--scenario", default=None, help="default: the policy's training scenario, else complex")
+    p.add_argument("--episodes", type=int, default=50)
+    p.add_argument("--seed", type=int, default=0, help="evaluation seed")
+    p.add_argument("--json", dest="json_out", default=None, help="write the sim2sim report here")
+    p.add_argument("--perturb", nargs="*", default=None, metavar="KEY=VALUE",
+                   help="pos_noise=M diff_velocity=1 velocity_filter=A latency=D mass_scale=S friction_scale=S "
+                        "max_speed=V time_limit=T noise_seed=N")
+    p.add_argument("--max-success-drop", type=float, default=0.05, help="gate: success drop (rate units)")
+    p.add_argument("--max-formation-rise", type=float, default=0.25, help="gate: relative formation-error rise")
+    p.add_argument("--min-success", type=float, default=None, help="gate: absolute floor on wheeled success")
+    p.add_argument("--n-envs", type=int, default=16)
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_sim2sim)
+
+    p = sub.add_parser("export", help="export the actor to ONNX, check parity with torch, time it")
+    p.add_argument("--policy", required=True, help="policy.zip or a run directory")
+    p.add_argument("--out", required=True, help="the .onnx file")
+    p.add_argument("--scenario", default=None, help="scenario parameters for the metadata (default: the run's)")
+    p.add_argument("--opset", type=int, default=17)
+    p.add_argument("--json", dest="json_out", default=None, help="write the export report here")
+    p.set_defaults(func=cmd_export)
     return parser
 
 

@@ -739,6 +739,18 @@ def _edge_observations(n: int) -> list[tuple[str, RewardObs]]:
             ("in contact (collision, min_obstacle_distance = -0.05, min_teammate_distance = 0)", contact)]
 
 
+def _stack_obs(a: RewardObs, b: RewardObs) -> RewardObs:
+    """Two observations as one with 2N agents; `step` becomes a per-agent array."""
+    parts = {}
+    for name in ("agent", "formation", "obstacles", "events", "previous"):
+        ga, gb = getattr(a, name), getattr(b, name)
+        parts[name] = type(ga)(**{k: np.concatenate([v, getattr(gb, k)]) for k, v in vars(ga).items()})
+    na, nb = len(a.agent.speed), len(b.agent.speed)
+    return RewardObs(**parts, dt=a.dt, max_speed=a.max_speed, goal_tolerance=a.goal_tolerance,
+                     hazard_distance=a.hazard_distance,
+                     step=np.concatenate([np.full(na, a.step), np.full(nb, b.step)]))
+
+
 class RewardFunction:
     """A validated, sandboxed reward: ``r, components = fn(obs)``.
 
@@ -784,6 +796,7 @@ class RewardFunction:
             raise _rejected(self.filename, self._def_line, "missing-compute-reward",
                             f"`compute_reward` is a {type(fn).__name__} after the module ran, not a function")
         self._fn = fn
+        self.per_agent = namespace.get("PER_AGENT", False) is True
 
     def _validate(self):
         n = self.n_agents
@@ -799,11 +812,38 @@ class RewardFunction:
             total += _clock() - start
             if not self.component_names:
                 self.component_names = list(comps)
+        if self.per_agent:
+            self._check_per_agent(samples)
         mean = total / len(samples)
         if mean > self.time_limit_s:
             raise _rejected(self.filename, self._def_line, "time-limit",
                             f"compute_reward took {1e3 * mean:.1f} ms of CPU per call on average over {len(samples)} "
                             f"sample observations; the limit is {1e3 * self.time_limit_s:.0f} ms")
+
+    def _check_per_agent(self, samples):
+        """PER_AGENT = True lets the task evaluate all environments' agents in one call; verify the promise.
+
+        Two sample observations are stacked along the agent axis (their `step` becomes a per-agent array);
+        the stacked call must give exactly the rows of the separate calls.
+        """
+        for (la, a), (lb, b) in zip(samples[:-1], samples[1:]):
+            try:
+                r, comps = self._call(_stack_obs(a, b))
+            except _Problem as p:
+                raise _rejected(self.filename, p.line, "per-agent",
+                                f"PER_AGENT = True, but compute_reward failed on two observations stacked along "
+                                f"the agent axis: {p.message}. Remove PER_AGENT or make every agent's reward "
+                                f"depend only on its own rows of obs") from None
+            ra, ca = self._call(a)
+            rb, cb = self._call(b)
+            same = np.allclose(r, np.concatenate([ra, rb]), equal_nan=True) and set(comps) == set(ca) and all(
+                np.allclose(comps[k], np.concatenate([ca[k], cb[k]]), equal_nan=True) for k in ca)
+            if not same:
+                raise _rejected(self.filename, self._def_line, "per-agent",
+                                f"PER_AGENT = True, but stacking {la} and {lb} along the agent axis changed the "
+                                f"rewards: some agent's reward depends on other agents' rows (a team-wide max, "
+                                f"mean or any). Remove PER_AGENT or compute team quantities from the per-agent "
+                                f"team fields (e.g. obs.events.team_collided)")
 
     # -- calling ---------------------------------------------------------------------------------------
     def _call(self, obs):

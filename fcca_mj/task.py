@@ -37,6 +37,9 @@ def progress_reward(obs: RewardObs) -> tuple[np.ndarray, dict[str, np.ndarray]]:
     return progress + collision + goal, {"progress": progress, "collision": collision, "goal": goal}
 
 
+progress_reward.per_agent = True  # every agent's reward depends only on its own rows of obs
+
+
 class RewardFailure(RuntimeError):
     """The reward function raised or returned something unusable; the run should end cleanly."""
 
@@ -79,6 +82,16 @@ def _index(obs: RewardObs, i: int, step: int) -> RewardObs:
     for name in ("agent", "formation", "obstacles", "events", "previous"):
         group = getattr(obs, name)
         parts[name] = type(group)(**{k: v[i] for k, v in vars(group).items()})
+    return RewardObs(**parts, dt=obs.dt, max_speed=obs.max_speed, goal_tolerance=obs.goal_tolerance,
+                     hazard_distance=obs.hazard_distance, step=step)
+
+
+def _flatten(obs: RewardObs, step: np.ndarray) -> RewardObs:
+    """All envs' agents along one agent axis (E x N); `step` per agent."""
+    parts = {}
+    for name in ("agent", "formation", "obstacles", "events", "previous"):
+        group = getattr(obs, name)
+        parts[name] = type(group)(**{k: v.reshape(-1, *v.shape[2:]) for k, v in vars(group).items()})
     return RewardObs(**parts, dt=obs.dt, max_speed=obs.max_speed, goal_tolerance=obs.goal_tolerance,
                      hazard_distance=obs.hazard_distance, step=step)
 
@@ -221,6 +234,31 @@ class FCCATask:
 
     def _rewards(self, obs: RewardObs):
         e, n = self.n_envs, self.n
+        if getattr(self.reward_fn, "per_agent", False):
+            rewards, components = self._rewards_all_agents(obs)
+        else:
+            rewards, components = self._rewards_per_env(obs)
+        if self.team_reward > 0:
+            rewards = (1 - self.team_reward) * rewards + self.team_reward * rewards.mean(axis=1, keepdims=True)
+        return rewards, components
+
+    def _rewards_all_agents(self, obs: RewardObs):
+        """One call over the E x N agents of all envs, for rewards that declare (and were checked) PER_AGENT."""
+        e, n = self.n_envs, self.n
+        flat = _flatten(obs, np.repeat(self.step_count, n))
+        try:
+            r, comp = self.reward_fn(flat)
+            r = np.asarray(r, dtype=float)
+        except Exception as err:
+            raise RewardFailure(f"reward function raised {type(err).__name__}: {err}") from err
+        if r.shape != (e * n,) or not np.isfinite(r).all():
+            raise RewardFailure(f"reward function returned shape {r.shape} or non-finite values; expected "
+                                f"({e * n},) finite")
+        return r.reshape(e, n), {k: np.broadcast_to(np.asarray(v, float), (e * n,)).reshape(e, n)
+                                 for k, v in comp.items()}
+
+    def _rewards_per_env(self, obs: RewardObs):
+        e, n = self.n_envs, self.n
         rewards = np.zeros((e, n))
         components: dict[str, np.ndarray] = {}
         for i in range(e):
@@ -234,8 +272,6 @@ class FCCATask:
             rewards[i] = r
             for name, value in comp.items():
                 components.setdefault(name, np.zeros((e, n)))[i] = value  # numpy broadcasts scalars
-        if self.team_reward > 0:
-            rewards = (1 - self.team_reward) * rewards + self.team_reward * rewards.mean(axis=1, keepdims=True)
         return rewards, components
 
     # -- observations -----------------------------------------------------------------------------------

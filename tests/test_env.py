@@ -150,3 +150,21 @@ def test_hazard_and_collision_judged_on_scenario_radii():
     assert task.last_obs.events.collision[0, 0] and term[0]
     m = task.episode_metrics(0, True, False)
     assert m.collision and m.obstacle_collision and not m.success and m.hazard_incidents == 1
+
+
+def test_per_agent_rewards_match_the_per_env_path():
+    from fcca_mj.reward_api import load_reward
+
+    fn = load_reward("rewards/human")
+    assert fn.per_agent
+    out = []
+    for per_agent in (True, False):
+        fn.per_agent = per_agent
+        task = FCCATask(load_scenario("complex"), n_envs=3, reward_fn=fn, seed=0, team_reward=0.5)
+        task.reset(seeds=[0, 1, 2])
+        rng = np.random.default_rng(0)
+        out.append([task.step(rng.uniform(-1, 1, (3, 3, 2)))[:2] for _ in range(30)])
+    for (ra, ca), (rb, cb) in zip(*out):
+        np.testing.assert_allclose(ra, rb)
+        for k in ca:
+            np.testing.assert_allclose(ca[k], cb[k])

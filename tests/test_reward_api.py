@@ -235,3 +235,17 @@ def test_time_bound_works_outside_the_main_thread():
     worker.start()
     worker.join(timeout=10)
     assert not worker.is_alive() and caught[0].rule == "time-limit" and caught[0].line == 3
+
+
+def test_per_agent_promise_is_checked():
+    from fcca_mj.reward_api import RewardRejected, compile_reward
+
+    team_max = ("PER_AGENT = True\n"
+                "def compute_reward(obs):\n"
+                "    r = np.zeros(len(obs.agent.speed)) + np.max(obs.agent.goal_distance)\n"
+                "    return r, {}\n")
+    with pytest.raises(RewardRejected, match="per-agent"):
+        compile_reward(team_max)
+    honest = team_max.replace("np.max(obs.agent.goal_distance)", "obs.agent.goal_distance")
+    assert compile_reward(honest).per_agent
+    assert not compile_reward(team_max.replace("PER_AGENT = True\n", "")).per_agent

@@ -1,5 +1,7 @@
 """Iteration 0 of the paper's Algorithm 1: "reach the destination" (progress plus a goal bonus)."""
 
+PER_AGENT = True  # each agent's reward depends only on its own rows of obs (checked by the loader)
+
 WEIGHTS = {
     "progress": 10.0,  # per metre of progress toward the own goal (<= 1.25 per step at full speed)
     "goal": 2.0,  # per step while the agent is within the goal tolerance

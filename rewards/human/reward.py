@@ -9,6 +9,8 @@ An agent within the goal tolerance gets only its goal term (the other terms are 
 Each term is multiplied by WEIGHTS[name] * SCALE: the published weights are percentages (see README.md).
 """
 
+PER_AGENT = True  # each agent's reward depends only on its own rows of obs (checked by the loader)
+
 WEIGHTS = {
     "avoidance": 100.0,
     "formation": 60.0,

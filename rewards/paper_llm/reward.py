@@ -11,6 +11,8 @@ Terms (per agent, before weighting):
 The constants are the published ones; WEIGHTS (all 1) only exists so every term is logged and can be tuned.
 """
 
+PER_AGENT = True  # each agent's reward depends only on its own rows of obs (checked by the loader)
+
 WEIGHTS = {
     "goal": 1.0,
     "collision": 1.0,

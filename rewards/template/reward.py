@@ -5,6 +5,8 @@ weight >= 0 scales it, and each scaled term is logged as reward/<name>. Only the
 meant to change: the scripted designer edits them by fixed rules from the evaluation metrics.
 """
 
+PER_AGENT = True  # each agent's reward depends only on its own rows of obs (checked by the loader)
+
 WEIGHTS = {
     "goal": 10.0,  # per step while within the goal tolerance, only if no robot of the team collided
     "collision": 50.0,  # per collision of this robot
