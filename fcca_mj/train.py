@@ -55,6 +55,8 @@ class TrainConfig(BaseModel):
     ent_coef: float = Field(0.0, ge=0)
     max_grad_norm: float = Field(0.5, gt=0)
     encoder: Literal["lstm", "deepset", "mlp"] = "lstm"
+    log_std_init: float = Field(-0.5, description="initial log std of the Gaussian policy (SB3's default is 0: "
+                                "std 1 of the unit action, which makes the robots bump into each other at the start)")
     team_reward: float = Field(0.5, ge=0, le=1, description="weight of the team mean in each agent's reward")
     eval_every: int = Field(50_000, gt=0, description="environment steps between evaluations")
     eval_episodes: int = Field(20, gt=0)
@@ -265,7 +267,8 @@ def train(cfg: TrainConfig, out: str | Path, resume: bool = False, progress: boo
         model = PPO(CTDEPolicy, env, learning_rate=cfg.learning_rate, n_steps=cfg.n_steps,
                     batch_size=cfg.batch_size, n_epochs=cfg.n_epochs, gamma=cfg.gamma, gae_lambda=cfg.gae_lambda,
                     clip_range=cfg.clip_range, ent_coef=cfg.ent_coef, max_grad_norm=cfg.max_grad_norm,
-                    policy_kwargs={"features_extractor_kwargs": {"encoder": cfg.encoder}},
+                    policy_kwargs={"features_extractor_kwargs": {"encoder": cfg.encoder},
+                                   "log_std_init": cfg.log_std_init},
                     tensorboard_log=str(run / "tb"), seed=cfg.seed, device="cpu", verbose=0)
         if cfg.init_from:
             model.set_parameters(str(resolve_policy(cfg.init_from)), exact_match=True, device="cpu")

@@ -62,23 +62,25 @@ def test_collision_costs(rewards, name):
 
 
 @pytest.mark.parametrize("name", ["human", "paper_llm", "template"])
-def test_goal_pays_only_without_team_collision(rewards, name):
-    reached = np.array([True, False, False])
-    clean = neutral_obs(3, reached=reached)
-    collided = neutral_obs(3, reached=reached, team_collided=np.ones(3, bool))
-    _, c_clean = rewards[name](clean)
-    _, c_coll = rewards[name](collided)
-    assert c_clean["goal"][0] > 0 and c_clean["goal"][1:].tolist() == [0, 0]
-    assert c_coll["goal"].tolist() == [0, 0, 0]
+def test_goal_pays_once_on_team_arrival_and_only_without_collision(rewards, name):
+    everyone = np.ones(3, bool)
+    arrived = neutral_obs(3, reached=everyone, all_reached=everyone)
+    collided = neutral_obs(3, reached=everyone, all_reached=everyone, team_collided=everyone)
+    one_in = neutral_obs(3, reached=np.array([True, False, False]))  # waiting on the goal pays nothing
+    assert (rewards[name](arrived)[1]["goal"] > 0).all()
+    assert rewards[name](collided)[1]["goal"].tolist() == [0, 0, 0]
+    assert rewards[name](one_in)[1]["goal"].tolist() == [0, 0, 0]
 
 
 def test_human_reward_terms():
     fn = ra.load_reward(REWARDS / "human")
     scale = 0.01
-    # an arrived agent gets only its goal term: 5 x 100 %
+    # an arrived agent gets only its goal term, which pays 5 x 100 % on the team's arrival step
     obs = neutral_obs(4, reached=np.array([True, False, False]), min_obstacle_distance=np.array([0.1, 0.1, 3.0]))
     _, c = fn(obs)
-    assert c["goal"][0] == pytest.approx(5.0) and c["avoidance"][0] == 0 and c["formation"][0] == 0
+    assert c["goal"][0] == 0 and c["avoidance"][0] == 0 and c["formation"][0] == 0
+    done = np.ones(3, bool)
+    assert fn(neutral_obs(4, reached=done, all_reached=done))[1]["goal"] == pytest.approx(np.full(3, 5.0))
     # inside 2 x 0.2 m: -exp(-d/3) x 100 %; outside: 0; collision: -60 x 100 %
     assert c["avoidance"][1] == pytest.approx(-np.exp(-0.1 / 3) * 100 * scale) and c["avoidance"][2] == 0
     hit = neutral_obs(4, collision=np.array([False, True, False]), team_collided=np.ones(3, bool))

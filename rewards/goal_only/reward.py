@@ -4,7 +4,7 @@ PER_AGENT = True  # each agent's reward depends only on its own rows of obs (che
 
 WEIGHTS = {
     "progress": 10.0,  # per metre of progress toward the own goal (<= 1.25 per step at full speed)
-    "goal": 2.0,  # per step while the agent is within the goal tolerance
+    "goal": 20.0,  # once, when the whole team has arrived (that step ends the episode)
 }
 
 
@@ -13,7 +13,7 @@ def reward_progress(obs):
 
 
 def reward_goal(obs):
-    return 1.0 * obs.events.reached
+    return 1.0 * obs.events.all_reached
 
 
 TERMS = {

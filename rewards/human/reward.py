@@ -40,7 +40,8 @@ def reward_navigation(obs):
 
 
 def reward_goal(obs):
-    return GOAL_BONUS * (obs.events.reached & ~obs.events.team_collided)
+    # paid on the step the whole team has arrived (that step ends the episode), never after a collision
+    return GOAL_BONUS * (obs.events.all_reached & ~obs.events.team_collided)
 
 
 TERMS = {

@@ -31,7 +31,8 @@ MIN_GAP = 0.01  # [m] floor on d_min in the proximity term (the published -1/d_m
 
 
 def reward_goal(obs):
-    return GOAL_BONUS * (obs.events.reached & ~obs.events.team_collided)
+    # paid on the step the whole team has arrived (that step ends the episode), never after a collision
+    return GOAL_BONUS * (obs.events.all_reached & ~obs.events.team_collided)
 
 
 def reward_collision(obs):

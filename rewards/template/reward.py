@@ -8,7 +8,7 @@ meant to change: the scripted designer edits them by fixed rules from the evalua
 PER_AGENT = True  # each agent's reward depends only on its own rows of obs (checked by the loader)
 
 WEIGHTS = {
-    "goal": 10.0,  # per step while within the goal tolerance, only if no robot of the team collided
+    "goal": 10.0,  # once, when the whole team has arrived (the episode ends then), only without a collision
     "collision": 50.0,  # per collision of this robot
     "progress": 10.0,  # per metre of progress toward the own goal
     "formation": 1.0,  # per unit of formation error f
@@ -19,7 +19,7 @@ WEIGHTS = {
 
 
 def reward_goal(obs):
-    return 1.0 * (obs.events.reached & ~obs.events.team_collided)
+    return 1.0 * (obs.events.all_reached & ~obs.events.team_collided)
 
 
 def reward_collision(obs):
