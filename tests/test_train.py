@@ -22,8 +22,17 @@ TINY = dict(n_envs=8, n_steps=64, batch_size=512, n_epochs=4, eval_episodes=8, f
 
 @pytest.mark.slow
 def test_short_training_on_open_beats_the_untrained_policy(tmp_path):
-    cfg = make_config(reward=str(REWARDS / "goal_only"), scenario="open", total_steps=40_000, eval_every=10_000,
-                      patience=50, **{**TINY, "n_envs": 16})
+    # progress, a collision penalty and a team arrival bonus; the paper's PPO settings (15 epochs).
+    # About 50k team steps are enough on `open` (goal_only, with no collision term, learns to bump instead)
+    reward = tmp_path / "reward.py"
+    reward.write_text("PER_AGENT = True\n"
+                      "def compute_reward(obs):\n"
+                      "    progress = 5.0 * (obs.previous.goal_distance - obs.agent.goal_distance)\n"
+                      "    collision = -50.0 * obs.events.collision\n"
+                      "    goal = 20.0 * obs.events.all_reached\n"
+                      "    return progress + collision + goal, {'progress': progress, 'collision': collision}\n")
+    cfg = make_config(reward=str(reward), scenario="open", total_steps=50_000, eval_every=25_000,
+                      patience=50, eval_episodes=8, final_eval_episodes=20)
     status = train(cfg, tmp_path / "run", progress=False)
     assert status["state"] == "finished"
     trained = json.loads((tmp_path / "run" / "eval.json").read_text())["metrics"]

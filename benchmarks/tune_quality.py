@@ -1,0 +1,145 @@
+"""Quality of the tuning loop: the scripted designer (the non-LLM baseline) from `rewards/goal_only`
+on `complex`, per iteration, next to the human reward trained with the same total budget.
+
+    python benchmarks/tune_quality.py --budget 200000 --iterations 5 [--candidates 2] [--out DIR]
+    python benchmarks/tune_quality.py --tiny          # a smoke run of a few hundred steps (CI-sized)
+
+Iteration 0 trains `rewards/goal_only` (Algorithm 1's start, here directly on `complex`: no
+`simple` phase); every later iteration trains the scripted designer's next candidates,
+warm-started from the last chosen policy. Every version and the human reward are evaluated on
+the same `--eval-episodes` episodes (evaluation seed = --seed). The human reward gets the total
+environment steps the whole tuning run used (all candidates of all iterations; `--human-budget
+lineage` gives it only the steps along the chosen warm-start chain instead).
+
+Writes <out>/tune_quality.json (schema fcca-mj/bench/tune-quality/v1) and <out>/tune_quality.md;
+the tuning run itself lies in <out>/rewards/<run>/ (report it with `fcca-mj report`), training
+dirs in <out>/runs/. Rerunning with the same --out resumes the tuning run and reuses a finished
+human run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+from fcca_mj import REWARDS
+from fcca_mj.evaluate import evaluate, policy_actor, write_json_atomic
+from fcca_mj.metrics import git_revision
+from fcca_mj.scenario import load_scenario
+from fcca_mj.train import load_policy, make_config, train
+from fcca_mj.tune import load_run, make_tune_config, read_json, resume_config, tune
+
+SCHEMA = "fcca-mj/bench/tune-quality/v1"
+TINY_TRAIN = {"n_envs": 4, "n_steps": 32, "batch_size": 64, "n_epochs": 2, "eval_every": 128, "eval_episodes": 2,
+              "final_eval_episodes": 2}
+COLUMNS = (("success_rate", "success", 2), ("collision_rate", "collision", 2), ("avg_time_s", "time [s]", 2),
+           ("formation_error", "formation (mean f)", 4), ("formation_error_sum", "formation (sum f)", 1),
+           ("hazard_incidents", "hazard / ep", 2))
+
+
+def parse_overrides(items: list[str]) -> dict:
+    out = {}
+    for item in items:
+        key, _, value = item.partition("=")
+        try:
+            out[key] = json.loads(value)
+        except json.JSONDecodeError:
+            out[key] = value
+    return out
+
+
+def _fmt(v, p):
+    return "-" if v is None else f"{v:.{p}f}"
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--budget", type=int, default=200_000, help="environment steps per candidate")
+    ap.add_argument("--iterations", type=int, default=5)
+    ap.add_argument("--candidates", type=int, default=1)
+    ap.add_argument("--eval-episodes", type=int, default=20)
+    ap.add_argument("--scenario", default="complex")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--workers", type=int, default=None)
+    ap.add_argument("--human-budget", choices=["total", "lineage"], default="total")
+    ap.add_argument("--train", action="append", default=[], metavar="KEY=VALUE", help="TrainConfig override")
+    ap.add_argument("--out", default="runs/bench_tune_quality", help="output directory")
+    ap.add_argument("--tiny", action="store_true", help="smoke run: 256 steps, 2 iterations, 4 episodes")
+    args = ap.parse_args()
+    overrides = parse_overrides(args.train)
+    if args.tiny:
+        args.budget, args.iterations, args.eval_episodes = 256, 2, 4
+        overrides = {**TINY_TRAIN, **overrides}
+    out = Path(args.out)
+    root, runs = out / "rewards", out / "runs"
+    name = f"scripted_goal_only_{args.scenario}_s{args.seed}"
+    t0 = time.perf_counter()
+
+    # 1. the tuning run (resumed if this --out already holds it)
+    if (root / name / "run.json").exists():
+        cfg = resume_config(root / name, workers=args.workers)
+        tune(cfg, root=root, resume=True)
+    else:
+        cfg = make_tune_config(run=name, designer="scripted", iterations=args.iterations, candidates=args.candidates,
+                               total_steps=args.budget, init_iterations=0, scenario=args.scenario,
+                               start_reward=str(REWARDS / "goal_only"), seed=args.seed,
+                               eval_episodes=args.eval_episodes, workers=args.workers, runs_root=str(runs.resolve()),
+                               train_overrides=overrides)
+        tune(cfg, root=root)
+    run, records = load_run(root / name)
+    cfg = run["config"]
+    rows, total_steps, lineage_steps = [], 0, 0
+    for r in records:
+        for c in r["candidates"]:  # failed trainings used their steps too
+            res = read_json(root / name / f"iter_{r['iteration']}" / f"cand_{c['candidate']}" / "result.json")
+            total_steps += (res.get("train_status") or {}).get("env_steps") or 0
+        lineage_steps += r.get("env_steps") or 0
+        rows.append({"iteration": r["iteration"], "chosen": r["chosen"], "env_steps": r.get("env_steps"),
+                     "lineage_env_steps": lineage_steps, **{k: (r.get("metrics") or {}).get(k) for k, _, _ in COLUMNS}})
+
+    # 2. the human reward with the same total budget, evaluated on the same episodes
+    budget = max(1, total_steps if args.human_budget == "total" else lineage_steps)
+    hdir = runs / f"human_{args.scenario}_s{args.seed}_{budget}"
+    status = read_json(hdir / "status.json") if (hdir / "status.json").exists() else {}
+    if status.get("state") != "finished":
+        tc = make_config(**{**cfg["train_overrides"], "reward": str(REWARDS / "human"), "scenario": args.scenario,
+                            "total_steps": budget, "seed": args.seed})
+        status = train(tc, hdir, resume=(hdir / "checkpoints" / "policy.zip").exists(), progress=False)
+    human = None
+    if status.get("state") == "finished":
+        report = evaluate(load_scenario(args.scenario), cfg["tier"], policy_actor(load_policy(hdir)), "ppo:human",
+                          seeds=[cfg["seed"]], n_per_seed=cfg["eval_episodes"], progress=False,
+                          out=out / "human_eval.json", extra={"env_steps": status.get("env_steps")})
+        human = {"env_steps": status.get("env_steps"), **{k: report["metrics"].get(k) for k, _, _ in COLUMNS}}
+
+    result = {"schema": SCHEMA, "scenario": args.scenario, "designer": run["designer"], "start_reward": "goal_only",
+              "budget_per_candidate": cfg["total_steps"], "iterations": cfg["iterations"],
+              "candidates": cfg["candidates"], "eval_episodes": cfg["eval_episodes"], "eval_seed": cfg["seed"],
+              "train_overrides": cfg["train_overrides"], "tuning_total_env_steps": total_steps,
+              "human_budget": args.human_budget, "human_total_steps": budget, "per_iteration": rows,
+              "human": human, "human_status": status.get("state"), "run_dir": str(root / name),
+              "wall_time_s": round(time.perf_counter() - t0, 1), "git_revision": git_revision(), "tiny": args.tiny}
+    write_json_atomic(out / "tune_quality.json", result)
+    head = ["version", "env steps", *(t for _, t, _ in COLUMNS)]
+    lines = [f"# Tuning quality: scripted designer from goal_only on `{args.scenario}`", "",
+             f"{cfg['candidates']} candidate(s) x {cfg['total_steps']} steps per iteration; every version evaluated "
+             f"on the same {cfg['eval_episodes']} episodes (seed {cfg['seed']}). The human reward was trained for "
+             f"{budget} steps ({args.human_budget} budget of the tuning run: {total_steps} steps in all, "
+             f"{lineage_steps} along the chosen chain)." + (" **Tiny smoke run: the numbers mean nothing.**"
+                                                            if args.tiny else ""), "",
+             "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for r in rows:
+        lines.append("| " + " | ".join([f"iter {r['iteration']} (cand {r['chosen']})", str(r["lineage_env_steps"]),
+                                        *(_fmt(r[k], p) for k, _, p in COLUMNS)]) + " |")
+    if human:
+        lines.append("| " + " | ".join(["human", str(human["env_steps"]), *(_fmt(human[k], p) for k, _, p in COLUMNS)])
+                     + " |")
+    (out / "tune_quality.md").write_text("\n".join(lines) + "\n", encoding="utf-8")
+    print("\n".join(lines))
+    print(f"\nwrote {out / 'tune_quality.json'} and {out / 'tune_quality.md'}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,781 @@
+"""The LLM reward-design loop: the paper's Algorithms 1 and 2, K candidates per iteration, resumable.
+
+Read top to bottom (CleanRL style): config -> storage helpers -> one candidate (train, evaluate,
+component statistics; runs in a worker) -> the design step -> selection -> the loop.
+
+Iterations k = 0 .. iterations-1 (the total, both phases together):
+
+- Algorithm 1, initialization (`init_scenario`, default `simple`), while k < init_iterations and no
+  earlier iteration reached success >= eta: iteration 0 asks the designer's initial request (the most
+  convergent objective, reaching the goal; or uses `start_reward`), later ones feed the metrics back.
+- Algorithm 2, online tuning (`scenario`, default `complex`): every iteration trains its rewards
+  warm-started (`init_from`) from the last chosen policy under the plateau stopping rule, evaluates
+  the five metrics (success rate, hazard incidents, formation error, total time, average
+  acceleration) on `eval_episodes` fixed episodes, and the next iteration's designer request renders
+  them, the per-component reward statistics, the history of ALL earlier iterations and the original
+  requirements into the feedback prompt (`DesignRequest.feedback`).
+
+Iteration k (k > 0) designs K candidates from the feedback on the chosen version of the last
+iteration that has one; every candidate is trained and evaluated (in parallel local processes or on
+Ray); the chosen one is the best by `SELECTION_ORDER` (metrics only, never reward magnitude).
+
+Storage (a version is never edited in place):
+
+    rewards/<run>/run.json                     config, designer, seeds, chosen per iteration, state
+    rewards/<run>/iter_<k>/iteration.json      the iteration's record; written last: iteration complete
+    rewards/<run>/iter_<k>/cand_<j>/           reward.py, eval.json, components.json, result.json,
+                                               prompt.md, response.md, attempt_<a>/..., attempts.json,
+                                               design.json, done; policy.zip (+ vecnormalize.pkl) if chosen
+    runs/<run>/iter_<k>/cand_<j>/              the training run dir (TensorBoard, checkpoints, train_log.csv)
+
+A candidate is built in `iter_<k>/.cand_<j>.partial/` and renamed to `cand_<j>` (one `os.replace`)
+once its `result.json` and `done` marker are written, so `cand_<j>` exists only complete; every JSON
+is written through a temporary file and a rename. `resume` skips complete iterations and candidates,
+reuses a finished design step (`design.json`), resumes a training run from its checkpoint, and redoes
+everything else; the loop always ends after `iterations` iterations.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import math
+import multiprocessing
+import os
+import re
+import shutil
+import socket
+import time
+import traceback
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+
+from fcca_mj import REWARDS, ROOT
+from fcca_mj.evaluate import policy_actor, write_json_atomic
+from fcca_mj.train import TrainError, load_policy, make_config, train
+
+RUN_SCHEMA = "fcca-mj/tune-run/v1"
+ITERATION_SCHEMA = "fcca-mj/tune-iteration/v1"
+DESIGNER_NAMES = ("scripted", "anthropic", "openai", "replay")
+# keys of TrainConfig that the loop sets itself (not allowed in train_overrides)
+LOOP_KEYS = frozenset({"reward", "scenario", "tier", "total_steps", "seed", "init_from"})
+_RUN_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]*$")
+
+
+class TuneError(ValueError):
+    """Bad tuning input or a run that cannot go on; the message says what to do."""
+
+
+# --- 1. config ---------------------------------------------------------------------------------------------
+class TuneConfig(BaseModel):
+    """One tuning run. Unknown keys are an error. Stored in run.json; `--resume` reads it back."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    run: str = Field(..., description="run name: rewards/<run>/ and runs/<run>/")
+    designer: Literal["scripted", "anthropic", "openai", "replay"] = "scripted"
+    model: str | None = Field(None, description="LLM model name (anthropic, openai); default from FCCA_MODEL")
+    base_url: str | None = Field(None, description="API base URL (openai: e.g. a local vLLM server)")
+    replay_from: str | None = Field(None, description="replay designer: the stored run directory")
+    max_attempts: int = Field(3, gt=0, description="design attempts per candidate (errors are fed back)")
+    iterations: int = Field(5, gt=0, description="total iterations, Algorithm 1 and 2 together")
+    candidates: int = Field(1, gt=0, description="K reward candidates per iteration")
+    total_steps: int = Field(1_000_000, gt=0, description="environment-step budget per candidate")
+    eta: float = Field(0.8, ge=0, le=1, description="Algorithm 1 ends once success_rate >= eta")
+    init_iterations: int = Field(3, ge=0, description="at most this many Algorithm 1 iterations")
+    init_scenario: str = "simple"
+    scenario: str = "complex"
+    start_reward: str | None = Field(None, description="reward dir/file used as iteration 0 instead of a design")
+    tier: Literal["planar", "wheeled"] = "planar"
+    seed: int = Field(0, description="training seed of iteration k is seed + k; evaluation seed is seed")
+    eval_episodes: int = Field(20, gt=0)
+    backend: Literal["local", "ray"] = "local"
+    workers: int | None = Field(None, gt=0, description="parallel candidates (local); default: CPU count")
+    runs_root: str | None = Field(None, description="training run dirs (default $FCCA_RUNS_DIR or <repo>/runs)")
+    train_overrides: dict = Field(default_factory=dict, description="extra TrainConfig fields (n_envs, ...)")
+
+    @field_validator("run")
+    @classmethod
+    def _run_name(cls, v: str) -> str:
+        if not _RUN_NAME.match(v):
+            raise ValueError(f"run name {v!r}: use letters, digits, '.', '_' or '-' (it names a directory)")
+        return v
+
+    @field_validator("train_overrides")
+    @classmethod
+    def _overrides(cls, v: dict) -> dict:
+        clash = sorted(LOOP_KEYS & v.keys())
+        if clash:
+            raise ValueError(f"train_overrides may not set {', '.join(clash)}: the tuning loop sets them "
+                             "(use the tune options instead)")
+        try:
+            make_config(**v)
+        except TrainError as err:
+            raise ValueError(str(err)) from None
+        return dict(v)
+
+
+def make_tune_config(**kwargs) -> TuneConfig:
+    try:
+        return TuneConfig(**kwargs)
+    except ValidationError as err:
+        msgs = []
+        for e in err.errors():
+            field = ".".join(str(x) for x in e["loc"]) or "config"
+            msgs.append(f"tune config: unknown key {field!r}" if e["type"] == "extra_forbidden"
+                        else f"tune config: field {field!r}: {e['msg'].removeprefix('Value error, ')}")
+        raise TuneError("\n".join(msgs)) from None
+
+
+def rewards_root(root: str | Path | None = None) -> Path:
+    """Where run directories live: `root`, else $FCCA_REWARDS_DIR, else <repo>/rewards."""
+    return Path(root or os.environ.get("FCCA_REWARDS_DIR") or REWARDS)
+
+
+def runs_root(cfg: TuneConfig) -> Path:
+    return Path(cfg.runs_root or os.environ.get("FCCA_RUNS_DIR") or ROOT / "runs")
+
+
+# --- 2. storage helpers ------------------------------------------------------------------------------------
+def read_json(path: str | Path) -> dict:
+    return json.loads(Path(path).read_text(encoding="utf-8"))
+
+
+def write_text_atomic(path: Path, text: str) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(text, encoding="utf-8")
+    os.replace(tmp, path)
+
+
+def copy_atomic(src: Path, dest: Path) -> None:
+    tmp = dest.with_name(f".{dest.name}.tmp")
+    shutil.copy2(src, tmp)
+    os.replace(tmp, dest)
+
+
+def iter_dir(run_dir: Path, k: int) -> Path:
+    return run_dir / f"iter_{k}"
+
+
+def cand_dir(run_dir: Path, k: int, j: int) -> Path:
+    return iter_dir(run_dir, k) / f"cand_{j}"
+
+
+def staging_dir(run_dir: Path, k: int, j: int) -> Path:
+    return iter_dir(run_dir, k) / f".cand_{j}.partial"
+
+
+def is_complete(cand: Path) -> bool:
+    return (cand / "done").is_file() and (cand / "result.json").is_file()
+
+
+def move_aside(path: Path) -> Path:
+    """Rename an unusable leftover out of the way (never deleted: it may hold hours of training)."""
+    n = 1
+    while (dest := path.with_name(f"{path.name}.stale-{n}")).exists():
+        n += 1
+    os.replace(path, dest)
+    return dest
+
+
+class RunLock:
+    """`rewards/<run>/.lock` (pid@host) while a process works on the run: a second `tune` or `--resume` of
+    the same run is refused while the first is alive; a lock left by a killed process is taken over."""
+
+    def __init__(self, run_dir: Path):
+        self.path = run_dir / ".lock"
+        self.me = f"{os.getpid()}@{socket.gethostname()}"
+
+    def __enter__(self) -> "RunLock":
+        if self.path.exists():
+            pid, _, host = self.path.read_text().strip().partition("@")
+            if host == socket.gethostname() and pid.isdigit() and _alive(int(pid)):
+                raise TuneError(f"{self.path.parent} is in use by process {pid}; wait for it or stop it first")
+        write_text_atomic(self.path, self.me + "\n")
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self.path.exists() and self.path.read_text().strip() == self.me:
+            self.path.unlink()
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+# --- 3. one candidate: train, evaluate, component statistics (runs in a worker process) ----------------------
+class ComponentStats:
+    """Per-component reward statistics over agent-steps: mean, std, min, max, and each term's share of the
+    summed mean magnitudes (the `(total)` row is the reward itself, before the team mixing)."""
+
+    def __init__(self):
+        self.n: dict[str, int] = {}
+        self.sum: dict[str, float] = {}
+        self.sq: dict[str, float] = {}
+        self.abs: dict[str, float] = {}
+        self.lo: dict[str, float] = {}
+        self.hi: dict[str, float] = {}
+
+    def add(self, name: str, values: np.ndarray) -> None:
+        a = np.asarray(values, dtype=float).ravel()
+        if a.size == 0:
+            return
+        self.n[name] = self.n.get(name, 0) + a.size
+        self.sum[name] = self.sum.get(name, 0.0) + float(a.sum())
+        self.sq[name] = self.sq.get(name, 0.0) + float((a * a).sum())
+        self.abs[name] = self.abs.get(name, 0.0) + float(np.abs(a).sum())
+        self.lo[name] = min(self.lo.get(name, math.inf), float(a.min()))
+        self.hi[name] = max(self.hi.get(name, -math.inf), float(a.max()))
+
+    def stats(self) -> dict[str, dict[str, float]]:
+        terms = [k for k in self.n if k != "(total)"]
+        total_abs = sum(self.abs[k] / self.n[k] for k in terms) or 1.0
+        out = {}
+        for k in [*terms, "(total)"]:
+            if k not in self.n:
+                continue
+            mean = self.sum[k] / self.n[k]
+            out[k] = {"mean": mean + 0.0, "std": math.sqrt(max(self.sq[k] / self.n[k] - mean * mean, 0.0)),
+                      "min": self.lo[k] + 0.0, "max": self.hi[k] + 0.0,  # + 0.0: no "-0" in the prompt
+                      "share": (self.abs[k] / self.n[k]) / total_abs if k != "(total)" else 1.0}
+        return out
+
+
+class _RawReward:
+    """Keeps the last per-agent reward before the task's team mixing (the components are returned as they are)."""
+
+    def __init__(self, fn):
+        self.fn, self.last = fn, []
+        self.per_agent = getattr(fn, "per_agent", False)  # keeps the task's one-call-for-all-envs path
+
+    def __call__(self, obs):
+        r, comps = self.fn(obs)
+        self.last.append(np.asarray(r, dtype=float))
+        return r, comps
+
+
+def evaluate_with_components(scenario, tier: str, actor, label: str, seed: int, episodes: int, reward_fn,
+                             team_reward: float, extra: dict, out: Path, chunk: int = 32) -> tuple[dict, dict]:
+    """The evaluation protocol (episode k uses `episode_seed(seed, k)`, as `fcca_mj.evaluate.evaluate`) with the
+    reward attached: one env per episode, in chunks of at most `chunk`, so the component statistics count each
+    real agent-step exactly once (no idle slot replays a finished episode). Writes eval.json."""
+    from fcca_mj.evaluate import episode_seed
+    from fcca_mj.metrics import eval_report
+    from fcca_mj.task import FCCATask
+
+    t0 = time.perf_counter()
+    stats, metrics = ComponentStats(), []
+    for first in range(0, episodes, chunk):
+        ks = list(range(first, min(first + chunk, episodes)))
+        raw = _RawReward(reward_fn)
+        task = FCCATask(scenario, tier, n_envs=len(ks), reward_fn=raw, team_reward=team_reward)
+        task.reset(range(len(ks)), [episode_seed(seed, k) for k in ks])
+        active = np.ones(len(ks), dtype=bool)
+        found: dict[int, object] = {}
+        while active.any():
+            raw.last = []
+            _, comps, term, trunc, _ = task.step(actor(task))
+            r = np.concatenate([x.ravel() for x in raw.last]).reshape(len(ks), -1)
+            for name, v in comps.items():
+                stats.add(name, np.asarray(v)[active])
+            stats.add("(total)", r[active])
+            for i in np.flatnonzero(active & (term | trunc)):
+                found[int(i)] = task.episode_metrics(int(i), bool(term[i]), bool(trunc[i]))
+                active[i] = False
+            ended = [int(i) for i in np.flatnonzero(term | trunc)]
+            if ended:  # finished envs run a replay of their episode, ignored, until the chunk is done
+                task.reset(ended, [episode_seed(seed, ks[i]) for i in ended])
+        metrics += [found[i] for i in range(len(ks))]
+    report = eval_report(scenario=scenario.name, tier=tier, controller=label, seeds=[seed], episodes_per_seed=episodes,
+                         per_seed={seed: metrics}, wall_time_s=time.perf_counter() - t0, extra=extra)
+    write_json_atomic(out, report)
+    return report, stats.stats()
+
+
+def train_candidate(job: dict, source: str) -> dict:
+    """Train (fresh, resumed from a checkpoint, or reused if finished); -> train status dict. Never raises
+    an Exception for a bad reward or a failed training: those come back as {"state": "failed", ...}."""
+    run = Path(job["train_dir"])
+    reward_file = run / "reward.py"
+    if (run / "config.json").exists():
+        same = reward_file.is_file() and reward_file.read_text(encoding="utf-8") == source
+        status = read_json(run / "status.json") if (run / "status.json").exists() else {}
+        if same and status.get("state") == "finished" and (run / "policy.zip").exists():
+            return status
+        if same and (run / "checkpoints" / "policy.zip").exists():
+            try:
+                return train(make_config(**job["train"]), run, resume=True, progress=False)
+            except Exception as err:  # noqa: BLE001 - a broken checkpoint: train afresh below
+                print(f"  cannot resume {run} ({type(err).__name__}: {err}); training afresh")
+        move_aside(run)
+    run.mkdir(parents=True, exist_ok=True)
+    write_text_atomic(reward_file, source)
+    try:
+        return train(make_config(**job["train"]), run, progress=False)
+    except Exception as err:  # noqa: BLE001 - recorded as this candidate's result, the loop goes on
+        return {"state": "failed", "error": f"{type(err).__name__}: {err}", "traceback": traceback.format_exc()}
+
+
+def evaluate_candidate(job: dict, source_path: Path, out_dir: Path) -> tuple[dict, dict]:
+    """The tuning evaluation: eval_episodes fixed episodes (evaluation seed = the run's seed, the same for
+    every version), the reward attached to record its component statistics."""
+    from fcca_mj.reward_api import load_reward
+    from fcca_mj.scenario import load_scenario
+
+    ev = job["eval"]
+    report, stats = evaluate_with_components(load_scenario(job["scenario"]), ev["tier"],
+                                             policy_actor(load_policy(job["train_dir"])), job["label"], ev["seed"],
+                                             ev["episodes"], load_reward(source_path), ev["team_reward"], ev["extra"],
+                                             out_dir / "eval.json")
+    components = {"source": f"{ev['episodes']} evaluation episodes of the trained policy, per agent and step "
+                            "(components as the reward returns them; (total) before the team mixing)", "stats": stats}
+    write_json_atomic(out_dir / "components.json", components)
+    return report, components
+
+
+def finalize_candidate(staging: Path, final: Path, result: dict) -> dict:
+    write_json_atomic(staging / "result.json", result)
+    write_text_atomic(staging / "done", f"{time.strftime('%Y-%m-%dT%H:%M:%S')}\n")
+    os.replace(staging, final)  # cand_<j> appears complete, or not at all
+    return result
+
+
+def run_candidate(job: dict) -> dict:
+    """Train + evaluate one designed candidate and store it. Top-level so spawn/Ray workers can import it."""
+    staging, final = Path(job["staging"]), Path(job["final"])
+    design = read_json(staging / "design.json")
+    result = {"iteration": job["iteration"], "candidate": job["candidate"], "phase": job["phase"],
+              "scenario": job["scenario"], "train_dir": job["train_dir"], "train_seed": job["train"]["seed"],
+              "eval_seed": job["eval"]["seed"], "init_from": job["train"].get("init_from"), "design_ok": design["ok"],
+              "state": None, "error": None, "metrics": None, "components": None, "train_status": None}
+    if not design["ok"]:
+        result.update(state="design_failed", error=design.get("error"))
+        return finalize_candidate(staging, final, result)
+    source = (staging / "reward.py").read_text(encoding="utf-8")
+    t0 = time.perf_counter()
+    status = train_candidate(job, source)
+    result["train_status"] = {k: v for k, v in status.items() if k != "traceback"}
+    if status.get("state") != "finished":
+        result.update(state="failed", error=f"training {status.get('state')}: {status.get('error')}")
+        if status.get("traceback"):
+            (staging / "train_error.txt").write_text(status["traceback"], encoding="utf-8")
+        return finalize_candidate(staging, final, result)
+    job["eval"]["extra"].update(env_steps=status.get("env_steps"), stop_reason=status.get("stop_reason"),
+                                train_wall_time_s=status.get("train_wall_time_s"))
+    try:
+        report, components = evaluate_candidate(job, staging / "reward.py", staging)
+    except Exception as err:  # noqa: BLE001 - e.g. the reward failed on a state met only in evaluation
+        result.update(state="failed", error=f"evaluation failed: {type(err).__name__}: {err}")
+        return finalize_candidate(staging, final, result)
+    result.update(state="finished", metrics=report["metrics"], components=components["stats"],
+                  wall_s=round(time.perf_counter() - t0, 2))
+    return finalize_candidate(staging, final, result)
+
+
+def transfer_policy(src: str | Path, scenario: str, tier: str, dest: Path) -> list[str]:
+    """Warm start across scenarios (Algorithm 1 on `simple` -> Algorithm 2 on `complex`): the global state,
+    hence the critic's input layer, grows with the obstacle count, so `init_from` cannot load the policy as
+    it is. Every parameter whose name and shape match is copied (the whole decentralized actor); the rest
+    keep a fresh initialization. Writes a policy.zip that `init_from` loads; -> the names left fresh."""
+    from stable_baselines3 import PPO
+
+    from fcca_mj.env import FCCAVecEnv
+    from fcca_mj.policy import CTDEPolicy
+
+    old = load_policy(src)
+    new = PPO(CTDEPolicy, FCCAVecEnv(scenario, tier, n_envs=1), policy_kwargs=old.policy_kwargs, n_steps=64,
+              batch_size=64, device="cpu", seed=0, verbose=0)
+    state, old_state = new.policy.state_dict(), old.policy.state_dict()
+    fresh = []
+    for name, value in state.items():
+        if name in old_state and old_state[name].shape == value.shape:
+            state[name] = old_state[name].clone()
+        else:
+            fresh.append(name)
+    new.policy.load_state_dict(state)
+    dest.parent.mkdir(parents=True, exist_ok=True)
+    tmp = dest.with_name(f".{dest.stem}.tmp.zip")
+    new.save(tmp)
+    os.replace(tmp, dest)
+    return fresh
+
+
+# --- 4. executing candidates: in-process, local processes, or Ray ---------------------------------------------
+def require_ray():
+    try:
+        import ray
+    except ImportError:
+        raise TuneError("--backend ray needs Ray: pip install 'fcca-mj[ray]' (and RAY_ADDRESS=<head>:6379 for a "
+                        "cluster; the rewards/ and runs/ roots must be on a filesystem every node shares)") from None
+    return ray
+
+
+class CandidateRunner:
+    """Runs candidate jobs: in this process (one worker), in local spawn processes (one pool kept for the
+    whole run, max_workers = min(K, workers)), or as Ray tasks (one CPU each)."""
+
+    def __init__(self, cfg: TuneConfig):
+        self.backend = cfg.backend
+        self.workers = min(cfg.candidates, cfg.workers or os.cpu_count() or 1)
+        self.pool: ProcessPoolExecutor | None = None
+
+    def run(self, jobs: list[dict]) -> list[dict]:
+        if not jobs:
+            return []
+        if self.backend == "ray":
+            ray = require_ray()
+            if not ray.is_initialized():
+                ray.init(address=os.environ.get("RAY_ADDRESS"))
+            remote = ray.remote(num_cpus=1)(run_candidate)
+            return list(ray.get([remote.remote(j) for j in jobs]))
+        if self.workers <= 1 or len(jobs) == 1:
+            return [run_candidate(j) for j in jobs]
+        if self.pool is None:
+            self.pool = ProcessPoolExecutor(max_workers=self.workers, mp_context=multiprocessing.get_context("spawn"))
+        return [f.result() for f in [self.pool.submit(run_candidate, j) for j in jobs]]
+
+    def close(self) -> None:
+        if self.pool is not None:
+            self.pool.shutdown(cancel_futures=True)
+            self.pool = None
+
+    def __enter__(self) -> "CandidateRunner":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def execute(jobs: list[dict], cfg: TuneConfig) -> list[dict]:
+    """Run jobs once (a runner of its own)."""
+    with CandidateRunner(cfg) as runner:
+        return runner.run(jobs)
+
+
+# --- 5. selection: metrics, never reward magnitude --------------------------------------------------------------
+SELECTION_ORDER = (
+    ("success_rate", "higher"),
+    ("collision_rate", "lower"),
+    ("formation_error", "lower"),
+    ("avg_time_s", "lower"),
+    ("hazard_incidents", "lower"),  # a final tie-break, then the lower candidate index
+)
+
+
+def selection_key(result: dict) -> tuple:
+    """Lexicographic key (smaller is better): trained candidates before failed ones, then SELECTION_ORDER.
+    A missing metric (e.g. time with no successful episode) ranks worst. Reward values play no part."""
+    m = result.get("metrics")
+    if result.get("state") != "finished" or not m:
+        return (1,) + (math.inf,) * len(SELECTION_ORDER) + (result.get("candidate", 0),)
+    key = []
+    for name, better in SELECTION_ORDER:
+        v = m.get(name)
+        v = math.inf if v is None or not math.isfinite(float(v)) else float(v)
+        key.append(-v if (better == "higher" and v != math.inf) else v)
+    return (0, *key, result.get("candidate", 0))
+
+
+def choose(results: list[dict]) -> int | None:
+    """The candidate index of the best trained result, None if every candidate failed."""
+    ok = [r for r in results if r.get("state") == "finished" and r.get("metrics")]
+    return min(ok, key=selection_key)["candidate"] if ok else None
+
+
+# --- 6. the design step (main process) --------------------------------------------------------------------------
+def build_designer(cfg: TuneConfig):
+    """The designer, built before anything else so a missing key or server fails before any training."""
+    from fcca_mj.designers import make_designer
+
+    if cfg.designer == "scripted":
+        return make_designer("scripted", seed=cfg.seed)
+    if cfg.designer == "replay":
+        if not cfg.replay_from:
+            raise TuneError("the replay designer needs --replay-from rewards/<stored run>")
+        return make_designer("replay", run=cfg.replay_from)
+    return make_designer(cfg.designer, model=cfg.model, base_url=cfg.base_url)
+
+
+def history_entry(rec: dict) -> dict:
+    """One row of the feedback prompt's history table."""
+    from fcca_mj.designers.scripted import read_weights
+
+    n_ok = sum(1 for c in rec["candidates"] if c["state"] == "finished")
+    note = f"{rec['phase']} on {rec['scenario']}; {n_ok}/{len(rec['candidates'])} candidates trained"
+    if rec["chosen"] is None:
+        errors = "; ".join(f"cand {c['candidate']}: {c['error']}" for c in rec["candidates"])
+        return {"iteration": rec["iteration"], "metrics": {}, "note": f"{note}; every candidate failed: {errors}"[:600]}
+    entry = {"iteration": rec["iteration"], "candidate": rec["chosen"], "metrics": rec["metrics"], "note": note}
+    weights = read_weights(rec.get("reward_source") or "")
+    if weights:
+        entry["weights"] = weights
+    else:
+        entry["components"] = [k for k in (rec.get("components") or {}) if k != "(total)"]
+    return entry
+
+
+def design_request(cfg: TuneConfig, k: int, j: int, scenario, base: dict | None, records: list[dict]):
+    from fcca_mj.designers import DesignRequest
+
+    if base is None:  # iteration 0, or every earlier iteration failed: the initial request (Algorithm 1 start)
+        return dataclasses.replace(DesignRequest.initial(scenario=scenario, candidate=j), iteration=k)
+    n = base["metrics"].get("episodes", cfg.eval_episodes)
+    evaluation = f"{n} evaluation episodes of the {base['scenario']} scenario"
+    if base["scenario"] != scenario.name:
+        evaluation += f" (Algorithm 1 is over: the next reward is trained on the {scenario.name} scenario)"
+    return DesignRequest.feedback(iteration=k, metrics=base["metrics"], history=[history_entry(r) for r in records],
+                                  previous_source=base["reward_source"], components=base.get("components"),
+                                  evaluation=evaluation, scenario=scenario, candidate=j)
+
+
+def design_candidate(cfg: TuneConfig, designer, request, staging: Path) -> None:
+    """Ask the designer (errors fed back by design_reward) and store the step; design.json is written last."""
+    from fcca_mj.designers import design_reward, write_attempts
+
+    fn, attempts = design_reward(designer, request, max_attempts=cfg.max_attempts)
+    write_attempts(staging, attempts, system=request.system)
+    if fn is not None:
+        write_text_atomic(staging / "reward.py", fn.source.rstrip() + "\n")
+    last = attempts[-1] if attempts else None
+    write_json_atomic(staging / "design.json", {
+        "ok": fn is not None, "stage": request.stage, "designer": designer.name, "model": designer.model,
+        "attempts": len(attempts), "kinds": [a.kind for a in attempts],
+        "error": None if fn is not None else f"no valid reward after {len(attempts)} attempt(s); last: "
+                                             f"{last.kind if last else '?'}: {last.error if last else ''}"})
+
+
+def use_start_reward(cfg: TuneConfig, staging: Path) -> None:
+    from fcca_mj.reward_api import load_reward
+
+    path = Path(cfg.start_reward)
+    fn = load_reward(path)  # validated like any reward
+    write_text_atomic(staging / "reward.py", fn.source.rstrip() + "\n")
+    write_json_atomic(staging / "design.json", {"ok": True, "stage": "start_reward", "designer": None, "model": None,
+                                                "start_reward": str(path), "attempts": 0, "kinds": [], "error": None})
+
+
+# --- 7. the loop ------------------------------------------------------------------------------------------------
+def phase_of(cfg: TuneConfig, k: int, records: list[dict]) -> tuple[str, str]:
+    """("init", init_scenario) while Algorithm 1 runs, else ("online", scenario)."""
+    reached = any(r["phase"] == "init" and r["chosen"] is not None and (r["metrics"]["success_rate"] or 0) >= cfg.eta
+                  for r in records)
+    if k < cfg.init_iterations and not reached:
+        return "init", cfg.init_scenario
+    return "online", cfg.scenario
+
+
+def best_record(records: list[dict]) -> dict | None:
+    """The best chosen version: among online iterations if any, else among init ones."""
+    done = [r for r in records if r["chosen"] is not None]
+    online = [r for r in done if r["phase"] == "online"]
+    pool = online or done
+    return min(pool, key=lambda r: selection_key({"state": "finished", "metrics": r["metrics"], "candidate": 0}) +
+               (r["iteration"],)) if pool else None
+
+
+def write_run_json(run_dir: Path, cfg: TuneConfig, designer, records: list[dict], state: str, created: str,
+                   error: str | None = None) -> None:
+    from fcca_mj.metrics import git_revision
+
+    best = best_record(records)
+    write_json_atomic(run_dir / "run.json", {
+        "schema": RUN_SCHEMA, "run": cfg.run, "state": state, "error": error, "config": cfg.model_dump(),
+        "designer": {"name": designer.name, "model": designer.model, "is_llm": bool(designer.is_llm)},
+        "seeds": {"train": {str(k): cfg.seed + k for k in range(cfg.iterations)}, "eval": cfg.seed},
+        "selection_order": [f"{name} ({better})" for name, better in SELECTION_ORDER],
+        "iterations_done": len(records), "iterations_total": cfg.iterations,
+        "chosen": [{"iteration": r["iteration"], "phase": r["phase"], "scenario": r["scenario"],
+                    "candidate": r["chosen"]} for r in records],
+        "best": None if best is None else {"iteration": best["iteration"], "candidate": best["chosen"]},
+        "created": created, "updated": time.strftime("%Y-%m-%dT%H:%M:%S"), "git_revision": git_revision()})
+
+
+ROW_FORMAT = "{:>4} {:<6} {:<8} {:>6} {:>8} {:>9} {:>7} {:>10} {:>8} {:>8} {:>5}"
+HEADER = ROW_FORMAT.format("iter", "phase", "scenario", "chosen", "success", "collision", "hazard", "formation",
+                           "time[s]", "accel", "ok/K")
+
+
+def format_row(rec: dict) -> str:
+    m = rec["metrics"] or {}
+    f = lambda key, p: "-" if m.get(key) is None else f"{m[key]:.{p}f}"  # noqa: E731
+    n_ok = sum(1 for c in rec["candidates"] if c["state"] == "finished")
+    return ROW_FORMAT.format(rec["iteration"], rec["phase"], rec["scenario"][:8],
+                             "-" if rec["chosen"] is None else rec["chosen"], f("success_rate", 2),
+                             f("collision_rate", 2), f("hazard_incidents", 2), f("formation_error", 4),
+                             f("avg_time_s", 2), f("avg_accel", 3), f"{n_ok}/{len(rec['candidates'])}")
+
+
+def tune(cfg: TuneConfig, root: str | Path | None = None, resume: bool = False, log=print) -> dict:
+    """Run (or resume) a tuning run; returns the final run.json. Raises TuneError for bad input."""
+    from fcca_mj.designers import ReplayExhausted
+    from fcca_mj.scenario import load_scenario
+
+    run_dir = rewards_root(root) / cfg.run
+    if resume and not (run_dir / "run.json").exists():
+        raise TuneError(f"--resume: {run_dir}/run.json does not exist; start a new run instead")
+    # everything that can fail on input fails here, before any training
+    scenarios = {name: load_scenario(name) for name in {cfg.init_scenario, cfg.scenario}}
+    if cfg.backend == "ray":
+        require_ray()
+    if cfg.start_reward:
+        from fcca_mj.reward_api import load_reward
+
+        load_reward(cfg.start_reward)
+    designer = build_designer(cfg)
+    if resume:
+        created = read_json(run_dir / "run.json").get("created", "")
+    else:
+        if (run_dir / "run.json").exists():
+            raise TuneError(f"{run_dir} already holds a run; resume it with --resume {run_dir} or choose another --run")
+        run_dir.mkdir(parents=True, exist_ok=True)
+        created = time.strftime("%Y-%m-%dT%H:%M:%S")
+    # paths are stored absolute so that `--resume` works from any directory
+    absolute = {"runs_root": str(runs_root(cfg).resolve())}
+    for key in ("start_reward", "replay_from"):
+        value = getattr(cfg, key)
+        if value and Path(value).exists():
+            absolute[key] = str(Path(value).resolve())
+    cfg = cfg.model_copy(update=absolute)
+    train_root = Path(cfg.runs_root) / cfg.run
+    if not resume and train_root.exists():  # leftovers of an earlier run of this name must not be reused
+        log(f"moved the earlier training dirs {train_root} aside to {move_aside(train_root)}")
+    records: list[dict] = []
+    if not resume:
+        write_run_json(run_dir, cfg, designer, records, "running", created)
+    log(f"tuning run {run_dir} ({designer.name}, model {designer.model}): {cfg.iterations} iterations x "
+        f"{cfg.candidates} candidates x {cfg.total_steps} steps; selection: "
+        + " > ".join(n for n, _ in SELECTION_ORDER))
+    log(HEADER)
+    with RunLock(run_dir), CandidateRunner(cfg) as runner:
+        for k in range(cfg.iterations):
+            idir = iter_dir(run_dir, k)
+            if (idir / "iteration.json").exists():  # complete: skip
+                records.append(read_json(idir / "iteration.json"))
+                log(format_row(records[-1]) + "  (done before)")
+                continue
+            phase, scenario_name = phase_of(cfg, k, records)
+            if phase == "online" and records and records[-1]["phase"] == "init":
+                last = records[-1]
+                reached = last["chosen"] is not None and k < cfg.init_iterations
+                log("  Algorithm 1 done: " + (f"success {last['metrics']['success_rate']:.2f} >= eta {cfg.eta}"
+                                              if reached else f"{cfg.init_iterations} iteration(s) used without "
+                                              f"success >= eta {cfg.eta}") + f"; Algorithm 2 on {cfg.scenario}")
+            scenario = scenarios[scenario_name]
+            base = next((r for r in reversed(records) if r["chosen"] is not None), None)
+            init_from, transfer = (str(cand_dir(run_dir, base["iteration"], base["chosen"]) / "policy.zip")
+                                   if base else None), None
+            if base is not None and base["scenario"] != scenario_name:
+                dest = train_root / f"iter_{k}" / "init_from.zip"
+                transfer = {"from": init_from, "to": str(dest),
+                            "fresh": transfer_policy(init_from, scenario_name, cfg.tier, dest)}
+                init_from = str(dest)
+            n_cand = 1 if (k == 0 and cfg.start_reward) else cfg.candidates
+            train_kwargs = {"final_eval_episodes": cfg.eval_episodes, **cfg.train_overrides,
+                            "scenario": scenario_name, "tier": cfg.tier, "total_steps": cfg.total_steps,
+                            "seed": cfg.seed + k, "init_from": init_from}
+            team_reward = make_config(**train_kwargs).team_reward
+            jobs = []
+            for j in range(n_cand):
+                final, staging = cand_dir(run_dir, k, j), staging_dir(run_dir, k, j)
+                if is_complete(final):
+                    continue
+                if final.exists():  # a cand dir without its marker cannot come from this code; keep it, redo
+                    move_aside(final)
+                if staging.exists() and not (staging / "design.json").exists():
+                    shutil.rmtree(staging)  # an interrupted design step: nothing in it is a version yet
+                staging.mkdir(parents=True, exist_ok=True)
+                if not (staging / "design.json").exists():
+                    try:
+                        if k == 0 and cfg.start_reward:
+                            use_start_reward(cfg, staging)
+                        else:
+                            design_candidate(cfg, designer, design_request(cfg, k, j, scenario, base, records),
+                                             staging)
+                    except ReplayExhausted as err:
+                        write_run_json(run_dir, cfg, designer, records, "failed", created, error=str(err))
+                        raise TuneError(str(err)) from None
+                tdir = train_root / f"iter_{k}" / f"cand_{j}"
+                jobs.append({"iteration": k, "candidate": j, "phase": phase, "scenario": scenario_name,
+                             "staging": str(staging), "final": str(final), "label": f"ppo:{cfg.run}/iter_{k}/cand_{j}",
+                             "train_dir": str(tdir), "train": {**train_kwargs, "reward": str(tdir / "reward.py")},
+                             "eval": {"seed": cfg.seed, "episodes": cfg.eval_episodes, "tier": cfg.tier,
+                                      "team_reward": team_reward,
+                                      "extra": {"run": cfg.run, "iteration": k, "candidate": j, "phase": phase,
+                                                "designer": designer.name, "model": designer.model,
+                                                "reward": f"{cfg.run}/iter_{k}/cand_{j}/reward.py"}}})
+            for res in runner.run(jobs):
+                m = res.get("metrics") or {}
+                log(f"  iter {k} cand {res['candidate']}: {res['state']}"
+                    + (f", success {m['success_rate']:.2f}" if m else f" ({res.get('error')})"))
+            results = [read_json(cand_dir(run_dir, k, j) / "result.json") for j in range(n_cand)]
+            chosen = choose(results)
+            rec = {"schema": ITERATION_SCHEMA, "iteration": k, "phase": phase, "scenario": scenario_name,
+                   "chosen": chosen, "base": None if base is None else {"iteration": base["iteration"],
+                                                                       "candidate": base["chosen"]},
+                   "init_from": init_from, "transfer": transfer, "train_seed": cfg.seed + k, "eval_seed": cfg.seed,
+                   "candidates": [{"candidate": r["candidate"], "state": r["state"], "error": r["error"],
+                                   "metrics": r["metrics"],
+                                   "key": [None if isinstance(x, float) and math.isinf(x) else x
+                                           for x in selection_key(r)]} for r in results],
+                   "metrics": None, "components": None, "reward_source": None, "reward_sha256": None}
+            if chosen is not None:
+                cdir = cand_dir(run_dir, k, chosen)
+                src = results[chosen]
+                for name in ("policy.zip", "vecnormalize.pkl"):
+                    if (Path(src["train_dir"]) / name).exists():
+                        copy_atomic(Path(src["train_dir"]) / name, cdir / name)
+                source = (cdir / "reward.py").read_text(encoding="utf-8")
+                rec.update(metrics=src["metrics"], components=src["components"], reward_source=source,
+                           reward_sha256=hashlib.sha256(source.encode()).hexdigest(),
+                           train_dir=src["train_dir"], env_steps=(src.get("train_status") or {}).get("env_steps"))
+            else:
+                log(f"  iter {k}: every candidate failed; " + (
+                    f"the best version so far stays iter_{base['iteration']}/cand_{base['chosen']}" if base else
+                    "no version yet: the next iteration asks the initial request again"))
+            write_json_atomic(idir / "iteration.json", rec)  # the iteration is complete from here on
+            records.append(rec)
+            write_run_json(run_dir, cfg, designer, records, "running", created)
+            log(format_row(rec))
+    write_run_json(run_dir, cfg, designer, records, "finished", created)
+    best = best_record(records)
+    if best is not None:
+        log(f"best version: iter_{best['iteration']}/cand_{best['chosen']} "
+            f"(success {best['metrics']['success_rate']:.2f} on {best['scenario']})")
+    return read_json(run_dir / "run.json")
+
+
+def load_run(run_dir: str | Path) -> tuple[dict, list[dict]]:
+    """(run.json, the complete iteration records in order)."""
+    run_dir = Path(run_dir)
+    if not (run_dir / "run.json").exists():
+        raise TuneError(f"{run_dir} holds no run.json (not a tuning run directory)")
+    run = read_json(run_dir / "run.json")
+    records = []
+    for k in range(run["config"]["iterations"]):
+        p = iter_dir(run_dir, k) / "iteration.json"
+        if not p.exists():
+            break
+        records.append(read_json(p))
+    return run, records
+
+
+def resume_config(run_dir: str | Path, **overrides) -> TuneConfig:
+    """The stored config of a run; only execution settings (backend, workers) may change."""
+    allowed = {"backend", "workers"}
+    bad = sorted(k for k, v in overrides.items() if v is not None and k not in allowed)
+    if bad:
+        raise TuneError(f"--resume: run.json holds the config; {', '.join(bad)} cannot change on resume "
+                        f"(only {', '.join(sorted(allowed))})")
+    run, _ = load_run(run_dir)
+    return make_tune_config(**{**run["config"], **{k: v for k, v in overrides.items() if v is not None}})

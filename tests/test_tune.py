@@ -1,0 +1,237 @@
+"""The reward-design loop end to end, offline: CLI run + report, kill and resume, failed candidates,
+selection by metrics, an LLM designer (local fake server) that first replies without code."""
+
+from __future__ import annotations
+
+import json
+import sys
+import types
+from pathlib import Path
+
+import pytest
+
+import fcca_mj.tune as tune_mod
+from fake_llm_server import FakeLLMServer, reply
+from fcca_mj import cli
+from fcca_mj.metrics import validate_report
+from fcca_mj.tune import TuneError, choose, make_tune_config, resume_config, selection_key, tune
+
+# tiny PPO: a few hundred env steps per candidate, no periodic evaluation unless asked
+TINY = {"n_envs": 4, "n_steps": 32, "batch_size": 64, "n_epochs": 2, "eval_every": 10**6, "eval_episodes": 2,
+        "final_eval_episodes": 2}
+TINY_CLI = [f"--train={k}={v}" for k, v in {**TINY, "eval_every": 128}.items()]
+
+GOOD = """\
+def compute_reward(obs):
+    progress = 10.0 * (obs.previous.goal_distance - obs.agent.goal_distance)
+    collision = np.where(obs.events.collision, -10.0, 0.0)
+    reward = progress + collision
+    return reward, {"progress": progress, "collision": collision}
+"""
+
+
+def tiny_config(tmp_path: Path, **kw) -> dict:
+    base = dict(run="t", designer="scripted", iterations=2, candidates=2, total_steps=128, init_iterations=1,
+                eval_episodes=2, workers=1, runs_root=str(tmp_path / "runs"), train_overrides=dict(TINY))
+    return make_tune_config(**{**base, **kw})
+
+
+def check_run_dir(run_dir: Path, iterations: int, candidates: int) -> dict:
+    """A complete, valid run directory; returns run.json."""
+    run = json.loads((run_dir / "run.json").read_text())
+    assert run["state"] == "finished"
+    assert run["iterations_done"] == iterations == len(run["chosen"])
+    assert not list(run_dir.rglob(".*.partial")), "a staging directory was left behind"
+    assert not list(run_dir.rglob("tb")) and not list(run_dir.rglob("checkpoints")), "bulky training files in rewards/"
+    for k in range(iterations):
+        rec = json.loads((run_dir / f"iter_{k}" / "iteration.json").read_text())
+        assert len(rec["candidates"]) == candidates
+        for j in range(candidates):
+            c = run_dir / f"iter_{k}" / f"cand_{j}"
+            assert (c / "done").is_file() and (c / "result.json").is_file()
+            assert (c / "reward.py").is_file() and (c / "prompt.md").is_file() and (c / "response.md").is_file()
+            validate_report(json.loads((c / "eval.json").read_text()))
+            assert (c / "policy.zip").exists() == (j == rec["chosen"])
+    return run
+
+
+@pytest.mark.slow
+def test_cli_tune_and_report(tmp_path, capsys):
+    root, runs = tmp_path / "rewards", tmp_path / "runs"
+    argv = ["tune", "--designer", "scripted", "--run", "demo", "--iterations", "2", "--candidates", "2",
+            "--total-steps", "128", "--init-iterations", "1", "--eval-episodes", "2", "--workers", "2",
+            "--root", str(root), "--runs-root", str(runs), *TINY_CLI]
+    assert cli.main(argv) == 0
+    out = capsys.readouterr().out
+    assert "success" in out and "formation" in out and out.count(" init ") + out.count(" online ") >= 2
+    run_dir = root / "demo"
+    run = check_run_dir(run_dir, iterations=2, candidates=2)
+    assert [c["phase"] for c in run["chosen"]] == ["init", "online"]
+    assert [c["scenario"] for c in run["chosen"]] == ["simple", "complex"]
+    assert run["designer"] == {"name": "scripted", "model": "scripted-rules-v1", "is_llm": False}
+    # the two candidates of an iteration differ (scripted: candidate=j perturbs the weights)
+    assert (run_dir / "iter_1/cand_0/reward.py").read_text() != (run_dir / "iter_1/cand_1/reward.py").read_text()
+    # iteration 1 saw the metrics, the component statistics and the history of iteration 0
+    prompt = (run_dir / "iter_1/cand_0/prompt.md").read_text()
+    assert "History of all earlier iterations" in prompt and "| progress |" in prompt and "init on simple" in prompt
+    # warm start from the chosen policy of iteration 0 (transferred from simple to complex)
+    rec1 = json.loads((run_dir / "iter_1/iteration.json").read_text())
+    assert rec1["transfer"]["from"].endswith(f"iter_0/cand_{run['chosen'][0]['candidate']}/policy.zip")
+    # resuming a finished run trains nothing and keeps the iteration count
+    assert cli.main(["tune", "--resume", str(run_dir)]) == 0
+    assert "(done before)" in capsys.readouterr().out
+    assert check_run_dir(run_dir, 2, 2)["iterations_done"] == 2
+    # the stored replies replay: the same reward files (iteration 0 only, to stay quick)
+    assert cli.main(["tune", "--designer", "replay", "--replay-from", str(run_dir), "--run", "replayed",
+                     "--iterations", "1", "--candidates", "2", "--total-steps", "64", "--eval-episodes", "1",
+                     "--workers", "1", "--root", str(root), "--runs-root", str(runs), *TINY_CLI]) == 0
+    for j in (0, 1):
+        assert (root / f"replayed/iter_0/cand_{j}/reward.py").read_text() == \
+            (run_dir / f"iter_0/cand_{j}/reward.py").read_text()
+    # report: Table I + figures, against a "baseline" training run
+    baseline = runs / "demo" / "iter_1" / "cand_0"
+    assert cli.main(["report", str(run_dir), "--baseline", str(baseline)]) == 0
+    md = (run_dir / "report.md").read_text()
+    assert "| iteration | phase | scenario | chosen | success |" in md and "baseline `cand_0`" in md
+    for name in ("metrics.png", "reward_curves.png"):
+        assert (run_dir / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_kill_mid_iteration_then_resume(tmp_path, monkeypatch):
+    cfg = tiny_config(tmp_path, run="killed")
+    real_train, calls = tune_mod.train, []
+
+    def dying_train(tc, out, resume=False, progress=True):
+        calls.append(str(out))
+        if len(calls) == 4:  # iteration 1, candidate 1: the process "dies" mid-iteration
+            raise KeyboardInterrupt
+        return real_train(tc, out, resume=resume, progress=progress)
+
+    monkeypatch.setattr(tune_mod, "train", dying_train)
+    with pytest.raises(KeyboardInterrupt):
+        tune(cfg, root=tmp_path / "rewards")
+    run_dir = tmp_path / "rewards" / "killed"
+    # no half-written version: iteration 0 complete, iteration 1 has only its finished candidate 0
+    assert (run_dir / "iter_0/iteration.json").exists() and not (run_dir / "iter_1/iteration.json").exists()
+    assert (run_dir / "iter_1/cand_0/done").exists() and not (run_dir / "iter_1/cand_1").exists()
+    staged = run_dir / "iter_1/.cand_1.partial"
+    assert (staged / "design.json").exists() and not (staged / "done").exists()
+    design_before = (staged / "reward.py").read_text()
+    done0 = (run_dir / "iter_1/cand_0/done").stat().st_mtime_ns
+
+    calls.clear()
+    run = tune(resume_config(run_dir), root=tmp_path / "rewards", resume=True)
+    assert calls == [str(tmp_path / "runs/killed/iter_1/cand_1")], "only the unfinished candidate is redone"
+    assert run["iterations_done"] == 2 and run["state"] == "finished"
+    assert (run_dir / "iter_1/cand_0/done").stat().st_mtime_ns == done0
+    assert (run_dir / "iter_1/cand_1/reward.py").read_text() == design_before  # the stored design was reused
+    check_run_dir(run_dir, iterations=2, candidates=2)
+
+
+def test_failed_training_is_recorded_and_best_kept(tmp_path, monkeypatch):
+    cfg = tiny_config(tmp_path, run="fails", candidates=1)
+    real_train = tune_mod.train
+
+    def flaky(tc, out, resume=False, progress=True):
+        if "iter_1" in str(out):
+            return {"state": "failed", "error": "reward function raised ZeroDivisionError", "env_steps": 12}
+        return real_train(tc, out, resume=resume, progress=progress)
+
+    monkeypatch.setattr(tune_mod, "train", flaky)
+    run = tune(cfg, root=tmp_path / "rewards")
+    run_dir = tmp_path / "rewards" / "fails"
+    assert run["state"] == "finished" and run["iterations_done"] == 2
+    assert run["chosen"][1]["candidate"] is None and run["best"] == {"iteration": 0, "candidate": 0}
+    result = json.loads((run_dir / "iter_1/cand_0/result.json").read_text())
+    assert result["state"] == "failed" and "ZeroDivisionError" in result["error"]
+    assert (run_dir / "iter_0/cand_0/policy.zip").exists()
+
+
+def test_selection_prefers_success_over_reward():
+    def res(j, success, collision=0.0, formation=0.1, time_s=20.0, reward=0.0, state="finished"):
+        return {"candidate": j, "state": state, "reward_mean": reward,
+                "metrics": {"success_rate": success, "collision_rate": collision, "formation_error": formation,
+                            "avg_time_s": time_s, "hazard_incidents": 0.0}}
+
+    assert choose([res(0, 0.5, reward=1e6), res(1, 0.6, reward=-1e6)]) == 1
+    assert choose([res(0, 0.6, collision=0.2), res(1, 0.6, collision=0.1)]) == 1
+    assert choose([res(0, 0.6, formation=0.3), res(1, 0.6, formation=0.2)]) == 1
+    assert choose([res(0, 0.6, time_s=None), res(1, 0.6, time_s=30.0)]) == 1
+    assert choose([res(0, 0.6), res(1, 0.6)]) == 0  # a full tie: the lower index
+    assert choose([res(0, 0.9, state="failed"), res(1, 0.0)]) == 1
+    assert choose([res(0, 0.9, state="failed")]) is None
+    assert selection_key(res(0, 1.0)) < selection_key(res(1, 0.0))
+
+
+@pytest.mark.slow
+def test_llm_designer_broken_reply_then_version(tmp_path):
+    with FakeLLMServer() as srv:
+        srv.push(reply("Here is my reward, described in words only: reward progress, punish collisions."),
+                 reply(f"Fixed:\n\n```python\n{GOOD}```\n"))
+        cfg = tiny_config(tmp_path, run="llm", designer="openai", base_url=srv.openai_url, model="fake-qwen",
+                          iterations=1, candidates=1)
+        run = tune(cfg, root=tmp_path / "rewards")
+        bodies = srv.bodies
+    c = tmp_path / "rewards/llm/iter_0/cand_0"
+    assert run["designer"] == {"name": "openai", "model": "fake-qwen", "is_llm": True}
+    assert [a["kind"] for a in json.loads((c / "attempts.json").read_text())] == ["no_code", "ok"]
+    assert "python" in (c / "attempt_0/error.txt").read_text()
+    assert len(bodies) == 2 and bodies[1]["messages"][-2]["role"] == "assistant"  # the error was fed back
+    assert "obs.events.collision" in (c / "reward.py").read_text()
+    assert run["chosen"][0]["candidate"] == 0 and (c / "policy.zip").exists()
+    validate_report(json.loads((c / "eval.json").read_text()))
+
+
+def test_anthropic_without_key_fails_before_training(tmp_path, monkeypatch, capsys):
+    monkeypatch.delenv("ANTHROPIC_API_KEY", raising=False)
+    rc = cli.main(["tune", "--designer", "anthropic", "--run", "nokey", "--root", str(tmp_path / "rewards"),
+                   "--runs-root", str(tmp_path / "runs")])
+    assert rc == 2
+    assert "ANTHROPIC_API_KEY" in capsys.readouterr().err
+    assert not (tmp_path / "rewards").exists() and not (tmp_path / "runs").exists()
+
+
+def test_config_errors(tmp_path):
+    with pytest.raises(TuneError, match="unknown key 'candidate'"):
+        make_tune_config(run="x", candidate=2)
+    with pytest.raises(TuneError, match="n_env"):
+        make_tune_config(run="x", train_overrides={"n_env": 4})
+    with pytest.raises(TuneError, match="may not set seed"):
+        make_tune_config(run="x", train_overrides={"seed": 1})
+    with pytest.raises(TuneError, match="run name"):
+        make_tune_config(run="../escape")
+    with pytest.raises(TuneError, match="run.json"):
+        tune(make_tune_config(run="absent"), root=tmp_path, resume=True)
+    with pytest.raises(TuneError, match="replay-from"):
+        tune(make_tune_config(run="r", designer="replay"), root=tmp_path)
+
+
+def test_ray_backend(monkeypatch):
+    monkeypatch.setitem(sys.modules, "ray", None)  # not installed: a clear error
+    with pytest.raises(TuneError, match=r"fcca-mj\[ray\]"):
+        tune_mod.execute([{"candidate": 0}], make_tune_config(run="x", backend="ray"))
+    seen = {}
+    fake = types.SimpleNamespace(
+        is_initialized=lambda: False, init=lambda address=None: seen.update(address=address),
+        remote=lambda num_cpus: (lambda fn: types.SimpleNamespace(remote=lambda job: fn(job))),
+        get=lambda refs: refs)
+    monkeypatch.setitem(sys.modules, "ray", fake)
+    monkeypatch.setenv("RAY_ADDRESS", "10.0.0.1:6379")
+    monkeypatch.setattr(tune_mod, "run_candidate", lambda job: {"candidate": job["candidate"], "ran": True})
+    out = tune_mod.execute([{"candidate": 0}, {"candidate": 1}], make_tune_config(run="x", backend="ray"))
+    assert out == [{"candidate": 0, "ran": True}, {"candidate": 1, "ran": True}]
+    assert seen["address"] == "10.0.0.1:6379"
+
+
+def test_run_lock(tmp_path):
+    with tune_mod.RunLock(tmp_path):
+        assert (tmp_path / ".lock").exists()
+        with pytest.raises(TuneError, match="in use"):
+            tune_mod.RunLock(tmp_path).__enter__()
+    assert not (tmp_path / ".lock").exists()
+    import socket
+
+    (tmp_path / ".lock").write_text(f"999999999@{socket.gethostname()}\n")  # left by a killed process
+    with tune_mod.RunLock(tmp_path):
+        pass
+    assert not (tmp_path / ".lock").exists()
