@@ -113,6 +113,19 @@ def cmd_train(args) -> int:
     return 0
 
 
+# -- compare ------------------------------------------------------------------------------------------
+def cmd_compare(args) -> int:
+    from fcca_mj.compare import compare, table_markdown, load_reports
+
+    try:
+        compare(args.reports, args.out)
+    except ValueError as err:  # a report that fails the schema, or mixed scenarios
+        raise CLIError(str(err)) from None
+    print(table_markdown(load_reports(args.reports)))
+    print(f"wrote {args.out}.md, {args.out}.json and {args.out}.png")
+    return 0
+
+
 # -- scenario -----------------------------------------------------------------------------------------
 def cmd_scenario_show(args) -> int:
     from fcca_mj.plots import plot_layout
@@ -342,6 +355,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default=None, help="output directory (default: the run directory)")
     p.set_defaults(func=cmd_report)
 
+    p = sub.add_parser("compare", help="several eval JSONs into the paper's Table II (markdown, JSON, bar chart)")
+    p.add_argument("reports", nargs="+", help="eval JSON files from `fcca-mj eval` / `rollout`")
+    p.add_argument("--out", default="comparison", help="output prefix: <out>.md, <out>.json, <out>.png")
+    p.set_defaults(func=cmd_compare)
+
     p = sub.add_parser("scenario", help="inspect scenarios")
     ssub = p.add_subparsers(dest="scenario_command", required=True)
     s = ssub.add_parser("show", help="print a scenario's config and draw one sampled layout")
@@ -363,7 +381,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--camera", default="top", choices=["top", "perspective", "follow"])
     p.add_argument("--width", type=int, default=640)
     p.add_argument("--height", type=int, default=480)
-    p.add_argument("--fps", type=float, default=10.0, help="playback rate; one frame per 0.1 s decision (10 = real time)")
+    p.add_argument("--fps", type=float, default=10.0,
+                   help="playback rate; one frame per 0.1 s decision (10 = real time)")
     p.add_argument("--max-steps", type=int, default=None, help="stop after this many decisions")
     p.add_argument("--quality", default="auto", choices=["auto", "full", "fast"],
                    help="full: 4x MSAA + floor reflection; fast: neither; auto: fast on a software rasterizer")

@@ -54,7 +54,7 @@ def _resolve(scenario: str | ScenarioConfig) -> ScenarioConfig:
 class FCCAEnv(gym.Env):
     """Joint view: observations (N, ...) per key, actions (N, 2), the mean of the agents' rewards."""
 
-    metadata = {"render_modes": [], "render_fps": 10}
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
 
     def __init__(self, scenario: str | ScenarioConfig = "complex", tier: str = "planar",
                  reward_fn: RewardFn | None = None, render_mode: str | None = None, **task_kwargs):

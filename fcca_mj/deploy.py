@@ -1,0 +1,314 @@
+"""The on-robot runner: positions in, velocity commands out, with numpy and onnxruntime only.
+
+Nothing here imports torch or mujoco (a test imports this module with both
+blocked), so it runs on a robot's companion computer or inside a ROS 2 node
+with `pip install numpy onnxruntime`. The observation math is the package's
+own (`fcca_mj.observe`, `fcca_mj.formation`, both numpy-only), so the network
+sees exactly what it saw in training.
+
+Per decision (10 Hz):
+
+1. motion capture gives every robot's and obstacle's planar position (world frame, m);
+2. velocities are differenced from consecutive positions (`VelocityEstimator`,
+   with the real time stamp if given, optionally smoothed);
+3. `build_inputs` turns positions, velocities and goals into the actor's inputs
+   (`agent`, `obstacles`, `obstacle_mask`), normalized as in training;
+4. the ONNX actor (`fcca-mj export`) returns actions in [-1, 1]^2 per robot;
+   `clean_commands` caps them as `FCCATask.clean_actions` does and scales them
+   to a world-frame velocity in m/s;
+5. `body_twist` turns that into the (vx, vy, wz) body twist a Mecanum base
+   takes (e.g. a `geometry_msgs/Twist` on `cmd_vel`), with the same yaw hold
+   the simulator uses. The 240 Hz wheel-speed PD loop stays on the motor controller.
+
+See docs/deployment.md for the wiring into a ROS 2 node.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from types import SimpleNamespace
+from typing import Callable, Sequence
+
+import numpy as np
+
+from fcca_mj import formation as fm
+from fcca_mj.observe import (K_OBSTACLES, OBSTACLE_FEATURES, POS_SCALE, AgentObs, FormationObs, ObstacleObs,
+                             agent_feature_size, nearest_obstacles, policy_inputs)
+
+ACTOR_SCHEMA = "fcca-mj/actor/v1"
+METADATA_KEY = "fcca_mj"  # ONNX metadata_props key holding the ObsParams JSON
+INPUT_NAMES = ("agent", "obstacles", "obstacle_mask")
+OUTPUT_NAME = "action"
+YAW_HOLD_GAIN = 5.0  # as both simulation tiers: yaw-rate command = -gain * yaw [1/s]
+MAX_YAW_RATE_CMD = 2.0  # [rad/s]
+
+
+@dataclass
+class ObsParams:
+    """Everything the observation math needs besides the measurements; stored in the ONNX file."""
+
+    n_robots: int = 3
+    max_speed: float = 1.25  # [m/s] the scenario's speed cap: velocity normalization and action scale
+    robot_radius: float = 0.3  # [m] scenario footprint (surface gaps are judged on it)
+    obstacle_radius: float = 0.3  # [m]
+    dt: float = 0.1  # [s] decision period
+    desired_offsets: list = field(default_factory=list)  # (N, 2) goal-triangle vertices, for L_hat_des
+    k_obstacles: int = K_OBSTACLES
+    pos_scale: float = POS_SCALE
+    scenario: str = "complex"
+
+    def __post_init__(self):
+        if self.k_obstacles != K_OBSTACLES or self.pos_scale != POS_SCALE:
+            raise ValueError(f"this fcca_mj observes K={K_OBSTACLES} obstacles scaled by {POS_SCALE}; the actor "
+                             f"was exported with K={self.k_obstacles}, scale {self.pos_scale}")
+        offsets = np.asarray(self.desired_offsets, dtype=float)
+        if offsets.shape != (self.n_robots, 2):
+            raise ValueError(f"desired_offsets must be ({self.n_robots}, 2), got {offsets.shape}")
+        self._desired_lap = fm.desired_laplacian(offsets)
+
+    @property
+    def desired_laplacian(self) -> np.ndarray:
+        return self._desired_lap
+
+    @classmethod
+    def from_scenario(cls, cfg) -> "ObsParams":
+        """From a `ScenarioConfig` (duck-typed: this module does not import the scenario code)."""
+        return cls(n_robots=cfg.n_robots, max_speed=cfg.max_speed, robot_radius=cfg.robot_radius,
+                   obstacle_radius=cfg.obstacle_radius, dt=cfg.dt,
+                   desired_offsets=np.asarray(cfg.desired_offsets(), dtype=float).tolist(), scenario=cfg.name)
+
+    def to_json(self) -> str:
+        d = {k: v for k, v in asdict(self).items()}
+        return json.dumps({"schema": ACTOR_SCHEMA, **d})
+
+    @classmethod
+    def from_json(cls, text: str) -> "ObsParams":
+        d = json.loads(text)
+        schema = d.pop("schema", None)
+        if schema != ACTOR_SCHEMA:
+            raise ValueError(f"actor metadata schema {schema!r} is not {ACTOR_SCHEMA!r}")
+        return cls(**{k: v for k, v in d.items() if k in cls.__dataclass_fields__})
+
+
+# --------------------------------------------------------------------------------- observation math
+
+
+def build_inputs(robot_pos: np.ndarray, robot_vel: np.ndarray, goals: np.ndarray, obstacle_pos: np.ndarray,
+                 obstacle_vel: np.ndarray, params: ObsParams) -> dict[str, np.ndarray]:
+    """The actor's inputs from world-frame measurements, batched over envs.
+
+    robot_pos, robot_vel, goals: (E, N, 2); obstacle_pos, obstacle_vel: (E, M, 2), M may be 0.
+    Returns `agent` (E, N, A), `obstacles` (E, N, K, 5), `obstacle_mask` (E, N, K), float32: the same
+    arrays `FCCATask.policy_obs()` gives for the same state (tests/test_export.py checks it).
+    """
+    pos = np.asarray(robot_pos, dtype=float)
+    vel = np.asarray(robot_vel, dtype=float)
+    goals = np.asarray(goals, dtype=float)
+    e, n, _ = pos.shape
+    opos = np.asarray(obstacle_pos, dtype=float).reshape(e, -1, 2)
+    ovel = np.asarray(obstacle_vel, dtype=float).reshape(e, -1, 2)
+    goal_rel = goals - pos
+    dist = np.linalg.norm(goal_rel, axis=-1)
+    f = fm.formation_error(pos, params.desired_laplacian)
+    others = ~np.eye(n, dtype=bool)
+    teammates = (pos[:, None] - pos[:, :, None])[:, others].reshape(e, n, n - 1, 2)
+    desired = (goals[:, None] - goals[:, :, None])[:, others].reshape(e, n, n - 1, 2)
+    rel = opos[:, None] - pos[:, :, None]
+    gap = np.linalg.norm(rel, axis=-1) - params.robot_radius - params.obstacle_radius
+    o_pos, o_vel, o_dist, o_mask = nearest_obstacles(rel, gap, ovel, params.k_obstacles)
+    obs = SimpleNamespace(
+        agent=AgentObs(goal=goal_rel, goal_distance=dist, speed=np.linalg.norm(vel, axis=-1),
+                       heading=np.arctan2(vel[..., 1], vel[..., 0]), velocity=vel),
+        formation=FormationObs(error=np.broadcast_to(f[:, None], (e, n)).copy(), teammates=teammates,
+                               desired=desired),
+        obstacles=ObstacleObs(position=o_pos, velocity=o_vel, distance=o_dist, mask=o_mask),
+    )
+    return policy_inputs(obs, params.max_speed)
+
+
+def clean_commands(actions: np.ndarray, max_speed: float, speed_limit: float | None = None) -> np.ndarray:
+    """Actions (..., 2) in units of max_speed -> world velocity [m/s], as `FCCATask.clean_actions`.
+
+    Non-finite components become 0 (stop), components are clipped to [-1, 1] and the norm capped at 1.
+    speed_limit: an extra hardware cap [m/s] on the command's norm (e.g. 0.5 on the real robots).
+    """
+    a = np.asarray(actions, dtype=float)
+    a = np.clip(np.where(np.isfinite(a), a, 0.0), -1.0, 1.0)
+    a = a / np.maximum(np.linalg.norm(a, axis=-1, keepdims=True), 1.0)
+    v = a * max_speed
+    if speed_limit is not None:
+        norm = np.linalg.norm(v, axis=-1, keepdims=True)
+        v = v * np.minimum(1.0, speed_limit / np.maximum(norm, 1e-12))
+    return v
+
+
+def body_twist(cmd_world: np.ndarray, yaw: np.ndarray, yaw_gain: float = YAW_HOLD_GAIN,
+               max_yaw_rate: float = MAX_YAW_RATE_CMD) -> np.ndarray:
+    """World velocity commands (N, 2) and chassis yaws (N,) -> body twists (N, 3) = (vx, vy, wz).
+
+    The same transform and yaw hold as `WheeledSim.step`: the policy commands world-frame
+    velocities and the robots keep heading 0.
+    """
+    cmd = np.asarray(cmd_world, dtype=float)
+    yaw = np.asarray(yaw, dtype=float)
+    c, s = np.cos(yaw), np.sin(yaw)
+    vx = c * cmd[..., 0] + s * cmd[..., 1]
+    vy = -s * cmd[..., 0] + c * cmd[..., 1]
+    wz = np.clip(-yaw_gain * yaw, -max_yaw_rate, max_yaw_rate)
+    return np.stack([vx, vy, wz], axis=-1)
+
+
+class VelocityEstimator:
+    """Velocities from differenced positions, batched (E, X, 2), with an optional exponential filter.
+
+    v_t = alpha * (p_t - p_{t-1}) / dt + (1 - alpha) * v_{t-1}; alpha = 1 is the raw difference.
+    The first sample after a reset gives 0 (the robots start at rest).
+    """
+
+    def __init__(self, dt: float, alpha: float = 1.0):
+        if not 0.0 < alpha <= 1.0:
+            raise ValueError(f"velocity filter alpha must be in (0, 1], got {alpha}")
+        self.dt, self.alpha = dt, alpha
+        self.prev: np.ndarray | None = None
+        self.vel: np.ndarray | None = None
+        self.stamp: np.ndarray | None = None
+
+    def reset(self, env_ids: Sequence[int] | None = None) -> None:
+        if self.prev is None or env_ids is None:
+            self.prev = self.vel = self.stamp = None
+            return
+        ids = np.asarray(env_ids, dtype=int)
+        self.prev[ids] = np.nan  # marks "no previous sample"
+
+    def update(self, pos: np.ndarray, stamp: float | np.ndarray | None = None) -> np.ndarray:
+        pos = np.asarray(pos, dtype=float)
+        if self.prev is None:
+            self.prev = np.full_like(pos, np.nan)
+            self.vel = np.zeros_like(pos)
+            self.stamp = np.full(pos.shape[0], np.nan)
+        fresh = ~np.isfinite(self.prev).all(axis=(1, 2))
+        if stamp is None:
+            dt = np.full(pos.shape[0], self.dt)
+        else:
+            now = np.broadcast_to(np.asarray(stamp, dtype=float), (pos.shape[0],))
+            dt = np.where(np.isfinite(self.stamp), now - self.stamp, self.dt)
+            self.stamp = now.copy()
+        dt = np.where(dt > 1e-6, dt, self.dt)  # repeated or out-of-order stamps: fall back to the nominal period
+        raw = (pos - np.where(fresh[:, None, None], pos, self.prev)) / dt[:, None, None]
+        vel = np.where(fresh[:, None, None], 0.0, self.alpha * raw + (1 - self.alpha) * self.vel)
+        self.prev, self.vel = pos.copy(), vel
+        return vel.copy()
+
+
+# --------------------------------------------------------------------------------- the ONNX actor
+
+
+class OnnxActor:
+    """An exported actor: inputs dict (B, ...) -> actions (B, 2) in [-1, 1], plus its ObsParams."""
+
+    def __init__(self, path: str | Path, threads: int = 1, providers: Sequence[str] = ("CPUExecutionProvider",)):
+        import onnxruntime as ort
+
+        self.path = Path(path)
+        if not self.path.exists():
+            raise FileNotFoundError(f"ONNX actor not found: {self.path} (make one with `fcca-mj export`)")
+        opts = ort.SessionOptions()
+        opts.intra_op_num_threads = threads
+        opts.inter_op_num_threads = 1
+        self.session = ort.InferenceSession(str(self.path), sess_options=opts, providers=list(providers))
+        meta = self.session.get_modelmeta().custom_metadata_map
+        if METADATA_KEY not in meta:
+            raise ValueError(f"{self.path}: no {METADATA_KEY!r} metadata; export it with `fcca-mj export`")
+        self.params = ObsParams.from_json(meta[METADATA_KEY])
+        names = [i.name for i in self.session.get_inputs()]
+        if sorted(names) != sorted(INPUT_NAMES):
+            raise ValueError(f"{self.path}: inputs {names}, expected {list(INPUT_NAMES)}")
+
+    def __call__(self, inputs: dict[str, np.ndarray]) -> np.ndarray:
+        feed = {k: np.ascontiguousarray(inputs[k], dtype=np.float32) for k in INPUT_NAMES}
+        return self.session.run([OUTPUT_NAME], feed)[0]
+
+
+def flat_act(act: Callable[[dict], np.ndarray], inputs: dict[str, np.ndarray]) -> np.ndarray:
+    """Run a (B, ...) actor on (E, N, ...) inputs -> (E, N, 2)."""
+    e, n = inputs["obstacle_mask"].shape[:2]
+    flat = {k: inputs[k].reshape(e * n, *inputs[k].shape[2:]) for k in INPUT_NAMES}
+    return np.asarray(act(flat)).reshape(e, n, 2)
+
+
+class FormationRunner:
+    """The team controller at 10 Hz: mocap positions -> world velocity commands [m/s] per robot.
+
+    runner = FormationRunner("actor.onnx", goals)          # goals (N, 2), world frame [m]
+    cmd = runner.step(robot_xy, obstacle_xy, stamp=t)      # (N, 2) [m/s]; call once per decision
+    twist = body_twist(cmd, robot_yaw)                     # (N, 3) for each robot's cmd_vel
+
+    speed_limit: hardware cap on each command's norm [m/s] (does not change the normalization
+    the policy was trained with, `params.max_speed`). velocity_filter: alpha of `VelocityEstimator`.
+    A non-finite robot position (lost marker) makes every command 0 for that decision and sets
+    `last_status` to "lost".
+    """
+
+    def __init__(self, model: str | Path | OnnxActor, goals: np.ndarray, *, speed_limit: float | None = None,
+                 velocity_filter: float = 1.0, threads: int = 1):
+        self.actor = model if isinstance(model, OnnxActor) else OnnxActor(model, threads=threads)
+        self.params = self.actor.params
+        self.speed_limit = speed_limit
+        self._robots = VelocityEstimator(self.params.dt, velocity_filter)
+        self._obstacles = VelocityEstimator(self.params.dt, velocity_filter)
+        self.reset(goals)
+
+    def reset(self, goals: np.ndarray | None = None) -> None:
+        if goals is not None:
+            g = np.asarray(goals, dtype=float)
+            if g.shape != (self.params.n_robots, 2):
+                raise ValueError(f"goals must be ({self.params.n_robots}, 2), got {g.shape}")
+            self.goals = g
+        self._robots.reset()
+        self._obstacles.reset()
+        self.last_inputs: dict[str, np.ndarray] | None = None
+        self.last_actions: np.ndarray | None = None
+        self.last_status = "ok"
+
+    def act(self, robot_pos: np.ndarray, robot_vel: np.ndarray, obstacle_pos: np.ndarray | None = None,
+            obstacle_vel: np.ndarray | None = None) -> np.ndarray:
+        """Commands from positions AND velocities (no differencing): (N, 2) [m/s]."""
+        n = self.params.n_robots
+        pos = np.asarray(robot_pos, dtype=float).reshape(1, n, 2)
+        vel = np.asarray(robot_vel, dtype=float).reshape(1, n, 2)
+        opos = np.zeros((1, 0, 2)) if obstacle_pos is None else np.asarray(obstacle_pos, dtype=float).reshape(1, -1, 2)
+        ovel = (np.zeros_like(opos) if obstacle_vel is None
+                else np.asarray(obstacle_vel, dtype=float).reshape(opos.shape))
+        if not (np.isfinite(pos).all() and np.isfinite(vel).all()):
+            self.last_status = "lost"
+            return np.zeros((n, 2))
+        # an obstacle whose marker is lost is left out of this decision
+        ok = np.isfinite(opos).all(axis=-1)[0] & np.isfinite(ovel).all(axis=-1)[0]
+        inputs = build_inputs(pos, vel, self.goals[None], opos[:, ok], ovel[:, ok], self.params)
+        actions = flat_act(self.actor, inputs)[0]
+        self.last_inputs, self.last_actions, self.last_status = inputs, actions, "ok"
+        return clean_commands(actions, self.params.max_speed, self.speed_limit)
+
+    def step(self, robot_pos: np.ndarray, obstacle_pos: np.ndarray | None = None,
+             stamp: float | None = None) -> np.ndarray:
+        """One decision from positions only (velocities differenced): (N, 2) world velocity [m/s]."""
+        n = self.params.n_robots
+        pos = np.asarray(robot_pos, dtype=float).reshape(1, n, 2)
+        opos = np.zeros((1, 0, 2)) if obstacle_pos is None else np.asarray(obstacle_pos, dtype=float).reshape(1, -1, 2)
+        if not np.isfinite(pos).all():
+            self.last_status = "lost"
+            self._robots.reset()  # do not difference across the gap
+            return np.zeros((n, 2))
+        vel = self._robots.update(pos, stamp)
+        if self._obstacles.prev is not None and self._obstacles.prev.shape != opos.shape:
+            self._obstacles.reset()  # the set of tracked obstacles changed
+        ovel = self._obstacles.update(opos, stamp) if opos.shape[1] else np.zeros_like(opos)
+        return self.act(pos[0], vel[0], opos[0], ovel[0])
+
+
+def feature_sizes(n_robots: int) -> dict[str, tuple[int, ...]]:
+    """Per-row shapes of the actor's inputs."""
+    return {"agent": (agent_feature_size(n_robots),), "obstacles": (K_OBSTACLES, OBSTACLE_FEATURES),
+            "obstacle_mask": (K_OBSTACLES,)}
