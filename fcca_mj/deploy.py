@@ -111,7 +111,7 @@ def build_inputs(robot_pos: np.ndarray, robot_vel: np.ndarray, goals: np.ndarray
     ovel = np.asarray(obstacle_vel, dtype=float).reshape(e, -1, 2)
     goal_rel = goals - pos
     dist = np.linalg.norm(goal_rel, axis=-1)
-    f = fm.formation_error(pos, params.desired_laplacian)
+    f = fm.formation_error(pos, fm.desired_laplacian(goals))  # the goal shape in the robots' order, as the task
     others = ~np.eye(n, dtype=bool)
     teammates = (pos[:, None] - pos[:, :, None])[:, others].reshape(e, n, n - 1, 2)
     desired = (goals[:, None] - goals[:, :, None])[:, others].reshape(e, n, n - 1, 2)

@@ -121,7 +121,8 @@ class FCCATask:
         self.end_on_collision = end_on_collision
         self.rng = np.random.default_rng(seed)
         self._episode_seeds = list(episode_seeds) if episode_seeds is not None else None
-        self._desired_lap = fm.desired_laplacian(cfg.desired_offsets())
+        # per env: the goal shape in the robots' assigned order (goals are matched to robots per episode)
+        self._desired_lap = np.broadcast_to(fm.desired_laplacian(cfg.desired_offsets()), (n_envs, self.n, self.n)).copy()
         e, n, m = n_envs, self.n, self.m
         self.episodes: list[Episode | None] = [None] * e
         self.goals = np.zeros((e, n, 2))
@@ -153,12 +154,13 @@ class FCCATask:
         for i, ep in zip(ids, eps):
             self.episodes[i] = ep
             self.goals[i] = ep.goals
+            self._desired_lap[i] = fm.desired_laplacian(ep.goals)
         idx = np.asarray(ids)
         self.step_count[idx] = 0
         pos = self.sim.robot_pos()[idx]
         self._prev_dist[idx] = np.linalg.norm(self.goals[idx] - pos, axis=-1)
         self._prev_vel[idx] = 0.0
-        self._prev_f[idx] = fm.formation_error(pos, self._desired_lap)[:, None]
+        self._prev_f[idx] = fm.formation_error(pos, self._desired_lap[idx])[:, None]
         self._in_hazard[idx] = False
         self._collided[idx] = False
         self._rob_coll[idx] = False
