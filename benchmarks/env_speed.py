@@ -8,7 +8,7 @@ driven by the scripted controller so that episodes have their normal length. Pri
 planar_ratio >= 0.5 and planar_env_steps_per_s >= 5000 (complex: 3 robots, 7 obstacles),
 wheeled_ratio >= 0.8.
 
-    python benchmarks/env_speed.py [--seconds 3] [--n-envs 16] [--out benchmarks/env_speed.json]
+    python benchmarks/env_speed.py [--seconds 3] [--planar-envs 64] [--wheeled-envs 8] [--reward rewards/human]
 """
 
 from __future__ import annotations
@@ -88,15 +88,17 @@ def measure(tier: str, n_envs: int, seconds: float, reward: str | None) -> dict:
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--seconds", type=float, default=3.0)
-    ap.add_argument("--n-envs", type=int, default=16)
+    ap.add_argument("--planar-envs", type=int, default=64, help="batched envs for the planar tier")
+    ap.add_argument("--wheeled-envs", type=int, default=8, help="batched envs for the wheeled tier")
     ap.add_argument("--tiers", nargs="+", default=["planar", "wheeled"])
     ap.add_argument("--reward", default=None,
                     help="reward file to include in the env step (default: the task's built-in placeholder)")
     ap.add_argument("--out", default=None)
     args = ap.parse_args()
-    out: dict = {"scenario": "complex", "n_envs": args.n_envs, "reward": args.reward or "placeholder"}
+    out: dict = {"scenario": "complex", "reward": args.reward or "placeholder"}
     for tier in args.tiers:
-        batched = measure(tier, args.n_envs, args.seconds, args.reward)
+        n_envs = args.planar_envs if tier == "planar" else args.wheeled_envs
+        batched = measure(tier, n_envs, args.seconds, args.reward)
         single = measure(tier, 1, args.seconds, args.reward)
         out[f"{tier}_env_steps_per_s"] = batched["env_steps_per_s"]
         out[f"{tier}_ratio"] = batched["ratio"]
