@@ -74,13 +74,13 @@ def cmd_eval(args) -> int:
 
 
 # -- train --------------------------------------------------------------------------------------------
-def _parse_sets(items: list[str] | None) -> dict:
-    """--set KEY=VALUE pairs; VALUE is read as JSON where it parses (numbers, true/false), else as a string."""
+def _parse_sets(items: list[str] | None, flag: str = "--set") -> dict:
+    """KEY=VALUE pairs; VALUE is read as JSON where it parses (numbers, true/false), else as a string."""
     out = {}
     for item in items or []:
         key, sep, value = item.partition("=")
         if not sep or not key:
-            raise CLIError(f"--set {item!r}: expected KEY=VALUE, e.g. --set n_epochs=5")
+            raise CLIError(f"{flag} {item!r}: expected KEY=VALUE, e.g. {flag} n_epochs=5")
         try:
             out[key] = json.loads(value)
         except json.JSONDecodeError:
@@ -147,18 +147,7 @@ TUNE_OPTIONS = ("run", "designer", "model", "base_url", "replay_from", "max_atte
 
 def _train_overrides(items: list[str] | None) -> dict | None:
     """`--train key=value` (value parsed as JSON, else kept as a string) -> dict."""
-    if not items:
-        return None
-    out = {}
-    for item in items:
-        key, sep, value = item.partition("=")
-        if not sep or not key:
-            raise CLIError(f"--train {item!r}: write KEY=VALUE, e.g. --train n_envs=4")
-        try:
-            out[key] = json.loads(value)
-        except json.JSONDecodeError:
-            out[key] = value
-    return out
+    return _parse_sets(items, flag="--train") or None
 
 
 def cmd_tune(args) -> int:

@@ -16,18 +16,6 @@ from fcca_mj.sim2sim import (MeasuredActor, Perturbation, Sim2SimError, Threshol
 from fcca_mj.task import FCCATask
 
 
-@pytest.fixture(scope="module")
-def tiny_policy(tmp_path_factory):
-    import fcca_mj.train as T
-
-    out = tmp_path_factory.mktemp("tiny") / "run"
-    status = T.train(T.make_config(scenario="open", total_steps=384, n_envs=2, n_steps=64, n_epochs=1,
-                                   batch_size=128, eval_every=10**6, eval_episodes=1, final_eval_episodes=1),
-                     out, progress=False)
-    assert status["state"] == "finished"
-    return out
-
-
 def goal_seeker_onnx(path, cfg, gain: float = 2.0):
     """A proportional go-to-goal 'policy' as an ONNX actor: it reaches the goals in `open`, so a broken
     perturbation has something to break (a barely trained PPO policy succeeds nowhere)."""
