@@ -168,3 +168,25 @@ def test_per_agent_rewards_match_the_per_env_path():
         np.testing.assert_allclose(ra, rb)
         for k in ca:
             np.testing.assert_allclose(ca[k], cb[k])
+
+
+def test_obstacles_can_avoid_each_other_with_orca():
+    """Two obstacles driven head-on: plain patrol collides, obstacle_orca keeps them apart."""
+    from fcca_mj.scenario import Episode
+
+    def min_gap(orca: bool) -> float:
+        cfg = load_scenario("simple", n_obstacles=2, obstacle_orca=orca)
+        task = FCCATask(cfg, n_envs=1)
+        ep = cfg.sample(0)
+        ep = Episode(seed=0, starts=ep.starts, goals=ep.goals, obstacle_start=np.array([[-4.0, 2.0], [4.0, 2.0]]),
+                     obstacle_end=np.array([[4.0, 2.0], [-4.0, 2.0]]), obstacle_speed=np.array([1.0, 1.0]))
+        task.sim.reset([0], [ep])
+        gaps = []
+        for _ in range(80):
+            task.sim.step(np.zeros((1, 3, 2)))
+            o = task.sim.obstacle_pos()[0]
+            gaps.append(np.linalg.norm(o[0] - o[1]) - 2 * cfg.obstacle_radius)
+        return min(gaps)
+
+    assert min_gap(False) < 0
+    assert min_gap(True) > 0

@@ -99,7 +99,7 @@ class PlanarSim(Sim):
         # joints are laid out body by body as (x, y, yaw); robots first, then obstacles
         self._robot = np.arange(n) * 3
         self._obstacle = (n + np.arange(m)) * 3
-        self.driver = PatrolDriver(n_envs, m)
+        self.driver = PatrolDriver(n_envs, m, orca=cfg.obstacle_orca, radius=cfg.obstacle_radius, dt=cfg.dt)
         self._unstable = np.zeros(n_envs, dtype=bool)
         self._data = mujoco.MjData(self.model)
 

@@ -153,7 +153,7 @@ class WheeledSim(Sim):
         self.ctrl = self.batch.bind("ctrl")
         self._act_vel = self.batch.bind("actuator_velocity")  # bound before any call: refreshed by each
         self._warning = self.batch.warning  # (n_envs, mjNWARNING, 2), live
-        self.driver = PatrolDriver(n_envs, k)
+        self.driver = PatrolDriver(n_envs, k, orca=cfg.obstacle_orca, radius=cfg.obstacle_radius, dt=cfg.dt)
         self._unstable = np.zeros(n_envs, dtype=bool)
         self._frozen = np.zeros(n_envs, dtype=bool)
         self._warn_seen = np.zeros(n_envs, dtype=np.int64)
