@@ -406,13 +406,14 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from fcca_mj.reward_api import RewardRejected
     from fcca_mj.scenario import ScenarioError
     from fcca_mj.train import TrainError
 
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)
-    except (CLIError, ScenarioError, TrainError) as err:
+    except (CLIError, ScenarioError, TrainError, RewardRejected) as err:
         print(f"fcca-mj {args.command}: error: {err}", file=sys.stderr)
         return 2
     except FileNotFoundError as err:

@@ -85,6 +85,10 @@ def test_cli_errors_exit_nonzero(tmp_path):
     assert r.returncode == 2 and "no reward.py there" in r.stderr
     r = _cli("train", "--scenario", "moon", "--out", str(tmp_path / "x"))
     assert r.returncode == 2 and "unknown scenario 'moon'" in r.stderr
+    hostile = tmp_path / "hostile.py"
+    hostile.write_text("import os\ndef compute_reward(obs):\n    return obs.agent.speed, {}\n")
+    r = _cli("train", "--reward", str(hostile), "--out", str(tmp_path / "x"))
+    assert r.returncode == 2 and "line 1" in r.stderr and "no-import" in r.stderr and "Traceback" not in r.stderr
     r = _cli("train", "--total-steps", "-3", "--out", str(tmp_path / "x"))
     assert r.returncode == 2 and "--total-steps must be a positive integer" in r.stderr
     assert not (tmp_path / "x").exists()
