@@ -133,7 +133,9 @@ def fields(cls) -> list[str]:
 
 # --- building observations from the simulator state (batched over envs) ------
 
-POS_SCALE = 10.0  # policy inputs are positions / POS_SCALE and velocities / max_speed
+POS_SCALE = 10.0  # policy inputs: goal and world positions / POS_SCALE, velocities / max_speed
+NEAR_SCALE = 2.0  # teammates, desired offsets and obstacles / NEAR_SCALE: a 0.4 m gap must not read as 0.04
+NEAR_CLIP = 10.0  # ... clipped to +-NEAR_CLIP (20 m), inside the observation space's bounds
 OBSTACLE_FEATURES = 5  # [p_ox, p_oy, v_ox, v_oy, distance] per obstacle slot
 
 
@@ -181,13 +183,13 @@ def policy_inputs(obs: RewardObs, max_speed: float) -> dict[str, np.ndarray]:
         a.goal_distance[..., None] / POS_SCALE,
         a.velocity / max_speed,
         np.minimum(f.error, 4.0)[..., None],
-        f.teammates.reshape(e, n, -1) / POS_SCALE,
-        f.desired.reshape(e, n, -1) / POS_SCALE,
+        np.clip(f.teammates.reshape(e, n, -1) / NEAR_SCALE, -NEAR_CLIP, NEAR_CLIP),
+        np.clip(f.desired.reshape(e, n, -1) / NEAR_SCALE, -NEAR_CLIP, NEAR_CLIP),
     ], axis=-1)
     obstacles = np.concatenate([
-        o.position / POS_SCALE,
+        np.clip(o.position / NEAR_SCALE, -NEAR_CLIP, NEAR_CLIP),
         o.velocity / max_speed,
-        np.minimum(o.distance, 10.0)[..., None] / POS_SCALE,
+        np.minimum(o.distance, 10.0)[..., None] / NEAR_SCALE,
     ], axis=-1) * o.mask[..., None]
     return {"agent": agent.astype(np.float32), "obstacles": obstacles.astype(np.float32),
             "obstacle_mask": o.mask.astype(np.float32)}
