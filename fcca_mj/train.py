@@ -133,6 +133,8 @@ class TrainMonitor(BaseCallback):
         self.ep_returns = np.zeros(vec.n_envs)
         self.recent_returns: list[float] = []
         self.losses: list[float] = []
+        self.component_totals: dict[str, float] = {}
+        self.component_count = 0
         self.stop_reason = "budget"
         self.bar = tqdm(total=cfg.total_steps, initial=start_steps, unit="step", desc="train", dynamic_ncols=True,
                         disable=not progress, mininterval=1.0)
@@ -147,6 +149,16 @@ class TrainMonitor(BaseCallback):
 
     def env_steps(self) -> int:
         return self.num_timesteps // self.n_agents
+
+    def _on_rollout_end(self) -> None:
+        """Log each scaled reward term as reward/<name> (mean per agent step over the rollout)."""
+        vec = self.vec
+        if vec.component_steps:
+            for name, total in vec.component_sums.items():
+                self.logger.record(f"reward/{name}", total / vec.component_steps)
+                self.component_totals[name] = self.component_totals.get(name, 0.0) + total
+            self.component_count += vec.component_steps
+            vec.component_sums, vec.component_steps = {}, 0
 
     def _on_rollout_start(self) -> None:
         v = self.model.logger.name_to_value.get("train/policy_gradient_loss")
@@ -293,6 +305,9 @@ def train(cfg: TrainConfig, out: str | Path, resume: bool = False, progress: boo
         raise
     train_wall = time.perf_counter() - t0
     monitor.checkpoint()
+    if monitor.component_count:  # mean of each scaled reward term per agent step, over the whole training
+        write_json_atomic(run / "components.json", {k: v / monitor.component_count
+                                                    for k, v in monitor.component_totals.items()})
     save_policy(model, run)
     final = evaluate(scenario, cfg.tier, policy_actor(model), f"ppo:{Path(cfg.reward).name}", seeds=[cfg.seed],
                      n_per_seed=cfg.final_eval_episodes, progress=progress, out=run / "eval.json",

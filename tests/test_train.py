@@ -36,6 +36,8 @@ def test_short_training_on_open_beats_the_untrained_policy(tmp_path):
     status = train(cfg, tmp_path / "run", progress=False)
     assert status["state"] == "finished"
     trained = json.loads((tmp_path / "run" / "eval.json").read_text())["metrics"]
+    components = json.loads((tmp_path / "run" / "components.json").read_text())
+    assert set(components) == {"progress", "collision"} and components["progress"] > 0
     # the untrained policy on the same evaluation episodes
     from stable_baselines3 import PPO
 
