@@ -54,7 +54,7 @@ class ObstacleObs:
 class EventObs:
     """What happened in this step."""
 
-    collision: np.ndarray  # (N,) bool, this robot touched an obstacle or a teammate in this step
+    collision: np.ndarray  # (N,) bool, this robot touched an obstacle, a teammate or the arena boundary in this step
     team_collided: np.ndarray  # (N,) bool, some robot of the team has collided in this episode (same for all)
     reached: np.ndarray  # (N,) bool, this robot is within the goal tolerance of its goal now
     all_reached: np.ndarray  # (N,) bool, every robot is within tolerance now (the episode succeeds; same for all)

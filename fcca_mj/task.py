@@ -6,6 +6,9 @@ collisions, arrival and hazards from positions on the scenario radii (the same
 way in both tiers), building `RewardObs`, calling the reward function and
 accumulating the episode metrics.
 
+Collisions: a robot's footprint touching an obstacle's, a teammate's, or the arena boundary (leaving
+the arena; also reported as `out_of_bounds`).
+
 Actions are desired world velocities in units of max_speed: components in
 [-1, 1] and the norm capped at 1. NaN or inf components are replaced by 0 (the
 robot is told to stop) and counted in `info["invalid_actions"]`; values outside
@@ -200,7 +203,10 @@ class FCCATask:
         rgap[:, np.arange(self.n), np.arange(self.n)] = np.inf
         hit_obstacle = (ogap < 0).any(-1) if self.m else np.zeros((self.n_envs, self.n), dtype=bool)
         hit_robot = (rgap < 0).any(-1)
-        collision = hit_obstacle | hit_robot
+        # leaving the arena is a collision with its boundary: a free termination would let a reward with
+        # per-step penalties be escaped by driving off the map (measured: PPO on rewards/human learned it)
+        left_arena = (np.abs(pos) > cfg.arena_half).any(-1)
+        collision = hit_obstacle | hit_robot | left_arena
         hazard_pairs = ogap < cfg.hazard_distance
         self._acc["hazard_incidents"] += (hazard_pairs & ~self._in_hazard).sum(axis=(1, 2))
         self._in_hazard = hazard_pairs
@@ -222,7 +228,7 @@ class FCCATask:
         rewards, components = self._rewards(obs)
 
         unstable = self.sim.unstable()
-        out = (np.abs(pos) > cfg.arena_half).any(axis=(1, 2))
+        out = left_arena.any(-1)
         terminated = all_reached | unstable | out | (self._collided if self.end_on_collision else False)
         truncated = ~terminated & (self.step_count >= cfg.n_steps)
         infos = [{"invalid_actions": int(invalid[i]), "unstable": bool(unstable[i]), "success": bool(all_reached[i]),

@@ -190,3 +190,14 @@ def test_obstacles_can_avoid_each_other_with_orca():
 
     assert min_gap(False) < 0
     assert min_gap(True) > 0
+
+
+def test_leaving_the_arena_is_a_collision():
+    task = FCCATask(load_scenario("open"), n_envs=1)
+    task.reset(seeds=[0])
+    task.sim.qpos[0, task.sim._robot[0]] = -10.2  # robot 0 just outside the left boundary
+    _, _, term, _, info = task.step(np.zeros((1, 3, 2)))
+    ev = task.last_obs.events
+    assert term[0] and info[0]["out_of_bounds"] and ev.collision[0, 0] and not ev.collision[0, 1]
+    m = task.episode_metrics(0, True, False)
+    assert m.out_of_bounds and m.collision and not m.success
