@@ -58,6 +58,8 @@ class TrainConfig(BaseModel):
     log_std_init: float = Field(-0.5, description="initial log std of the Gaussian policy (SB3's default is 0: "
                                 "std 1 of the unit action, which makes the robots bump into each other at the start)")
     team_reward: float = Field(0.5, ge=0, le=1, description="weight of the team mean in each agent's reward")
+    end_on_collision: bool = Field(False, description="training episodes end at the first collision (evaluation "
+                                   "always ends them: success needs no collision either way)")
     eval_every: int = Field(50_000, gt=0, description="environment steps between evaluations")
     eval_episodes: int = Field(20, gt=0)
     patience: int = Field(6, gt=0, description="evaluations without progress before stopping")
@@ -266,7 +268,7 @@ def train(cfg: TrainConfig, out: str | Path, resume: bool = False, progress: boo
     torch.set_num_threads(cfg.torch_threads)
 
     vec = FCCAVecEnv(scenario, cfg.tier, n_envs=cfg.n_envs, reward_fn=reward_fn, seed=cfg.seed,
-                     team_reward=cfg.team_reward)
+                     team_reward=cfg.team_reward, end_on_collision=cfg.end_on_collision)
     state = None
     if resume:
         state = json.loads((run / "checkpoints" / "state.json").read_text())
