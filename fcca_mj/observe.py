@@ -134,7 +134,7 @@ def fields(cls) -> list[str]:
 # --- building observations from the simulator state (batched over envs) ------
 
 POS_SCALE = 10.0  # policy inputs: goal and world positions / POS_SCALE, velocities / max_speed
-NEAR_SCALE = 2.0  # teammates, desired offsets and obstacles / NEAR_SCALE: a 0.4 m gap must not read as 0.04
+NEAR_SCALE = 2.0  # goal, teammates, desired offsets, obstacles / NEAR_SCALE: 0.3 m must not read as 0.03
 NEAR_CLIP = 10.0  # ... clipped to +-NEAR_CLIP (20 m), inside the observation space's bounds
 OBSTACLE_FEATURES = 5  # [p_ox, p_oy, v_ox, v_oy, distance] per obstacle slot
 
@@ -179,8 +179,8 @@ def policy_inputs(obs: RewardObs, max_speed: float) -> dict[str, np.ndarray]:
     a, f, o = obs.agent, obs.formation, obs.obstacles
     e, n = a.speed.shape
     agent = np.concatenate([
-        a.goal / POS_SCALE,
-        a.goal_distance[..., None] / POS_SCALE,
+        np.clip(a.goal / NEAR_SCALE, -NEAR_CLIP, NEAR_CLIP),  # metres matter near the goal: 0.3 m reads 0.15
+        np.minimum(a.goal_distance[..., None] / NEAR_SCALE, NEAR_CLIP),
         a.velocity / max_speed,
         np.minimum(f.error, 4.0)[..., None],
         np.clip(f.teammates.reshape(e, n, -1) / NEAR_SCALE, -NEAR_CLIP, NEAR_CLIP),

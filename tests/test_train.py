@@ -31,8 +31,9 @@ def test_short_training_on_open_beats_the_untrained_policy(tmp_path):
                       "    collision = -50.0 * obs.events.collision\n"
                       "    goal = 20.0 * obs.events.all_reached\n"
                       "    return progress + collision + goal, {'progress': progress, 'collision': collision}\n")
+    # this reward has no per-step penalty to escape, so episodes may end at the first collision
     cfg = make_config(reward=str(reward), scenario="open", total_steps=50_000, eval_every=25_000,
-                      patience=50, eval_episodes=8, final_eval_episodes=20)
+                      patience=50, eval_episodes=8, final_eval_episodes=20, end_on_collision=True)
     status = train(cfg, tmp_path / "run", progress=False)
     assert status["state"] == "finished"
     trained = json.loads((tmp_path / "run" / "eval.json").read_text())["metrics"]
