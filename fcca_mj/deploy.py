@@ -34,7 +34,7 @@ from typing import Callable, Sequence
 import numpy as np
 
 from fcca_mj import formation as fm
-from fcca_mj.observe import (K_OBSTACLES, OBSTACLE_FEATURES, POS_SCALE, AgentObs, FormationObs, ObstacleObs,
+from fcca_mj.observe import (K_OBSTACLES, NEAR_SCALE, OBSTACLE_FEATURES, POS_SCALE, AgentObs, FormationObs, ObstacleObs,
                              agent_feature_size, nearest_obstacles, policy_inputs)
 
 ACTOR_SCHEMA = "fcca-mj/actor/v1"
@@ -57,12 +57,13 @@ class ObsParams:
     desired_offsets: list = field(default_factory=list)  # (N, 2) goal-triangle vertices, for L_hat_des
     k_obstacles: int = K_OBSTACLES
     pos_scale: float = POS_SCALE
+    near_scale: float = NEAR_SCALE
     scenario: str = "complex"
 
     def __post_init__(self):
-        if self.k_obstacles != K_OBSTACLES or self.pos_scale != POS_SCALE:
-            raise ValueError(f"this fcca_mj observes K={K_OBSTACLES} obstacles scaled by {POS_SCALE}; the actor "
-                             f"was exported with K={self.k_obstacles}, scale {self.pos_scale}")
+        if (self.k_obstacles, self.pos_scale, self.near_scale) != (K_OBSTACLES, POS_SCALE, NEAR_SCALE):
+            raise ValueError(f"this fcca_mj observes K={K_OBSTACLES} obstacles with scales {POS_SCALE}/{NEAR_SCALE} m; "
+                             f"the actor was exported with K={self.k_obstacles}, scales {self.pos_scale}/{self.near_scale}")
         offsets = np.asarray(self.desired_offsets, dtype=float)
         if offsets.shape != (self.n_robots, 2):
             raise ValueError(f"desired_offsets must be ({self.n_robots}, 2), got {offsets.shape}")

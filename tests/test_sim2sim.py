@@ -9,7 +9,7 @@ import pytest
 from fcca_mj.cli import main
 from fcca_mj.deploy import INPUT_NAMES, METADATA_KEY, ObsParams
 from fcca_mj.evaluate import episode_seed, policy_actor
-from fcca_mj.observe import POS_SCALE
+from fcca_mj.observe import NEAR_SCALE
 from fcca_mj.scenario import load_scenario
 from fcca_mj.sim2sim import (MeasuredActor, Perturbation, Sim2SimError, Thresholds, apply_physics, judge,
                              load_actor, run_sim2sim)
@@ -25,7 +25,7 @@ def goal_seeker_onnx(path, cfg, gain: float = 2.0):
     class GoalSeeker(torch.nn.Module):
         def forward(self, agent, obstacles, obstacle_mask):
             keep = 0.0 * (obstacles.sum(dim=(1, 2)) + obstacle_mask.sum(dim=1))[:, None]  # keep every input
-            return torch.clamp(gain * agent[:, 0:2] * POS_SCALE / cfg.max_speed, -1.0, 1.0) + keep
+            return torch.clamp(gain * agent[:, 0:2] * NEAR_SCALE / cfg.max_speed, -1.0, 1.0) + keep
 
     x = (torch.zeros(3, 6 + 4 * (cfg.n_robots - 1)), torch.zeros(3, 5, 5), torch.zeros(3, 5))
     with warnings.catch_warnings():
@@ -134,7 +134,7 @@ def test_observation_perturbations_and_latency_queue():
     _, clean, _ = run(Perturbation())
     _, noisy, _ = run(Perturbation(pos_noise=0.01, noise_seed=1))
     _, again, _ = run(Perturbation(pos_noise=0.01, noise_seed=1))
-    d = np.abs(noisy[-1]["agent"][..., :2] - clean[-1]["agent"][..., :2]) * POS_SCALE  # goal offsets [m]
+    d = np.abs(noisy[-1]["agent"][..., :2] - clean[-1]["agent"][..., :2]) * NEAR_SCALE  # goal offsets [m]
     assert 0.001 < d.mean() < 0.03  # noise of the configured size ...
     np.testing.assert_array_equal(noisy[-1]["agent"], again[-1]["agent"])  # ... reproducible per episode
     # differenced velocities without noise: close to the true ones once moving
@@ -172,7 +172,7 @@ def test_api_run_with_a_callable_and_physics(tmp_path):
     cfg = load_scenario("open")
 
     def seek(inputs):
-        return np.clip(2.0 * inputs["agent"][:, 0:2] * POS_SCALE / cfg.max_speed, -1, 1)
+        return np.clip(2.0 * inputs["agent"][:, 0:2] * NEAR_SCALE / cfg.max_speed, -1, 1)
 
     rep = run_sim2sim(seek, cfg, episodes=2, n_envs=2, progress=False, out=tmp_path / "r.json",
                       perturbation=Perturbation(mass_scale=1.3, friction_scale=0.8, time_limit=20))
