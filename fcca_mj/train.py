@@ -292,6 +292,7 @@ def train(cfg: TrainConfig, out: str | Path, resume: bool = False, progress: boo
     t0 = time.perf_counter()
     remaining = cfg.total_steps * vec.n_agents - model.num_timesteps
     status: dict = {}
+    _term_as_interrupt()
     try:
         if remaining > 0:
             model.learn(total_timesteps=remaining, callback=monitor, reset_num_timesteps=False,
@@ -320,6 +321,18 @@ def train(cfg: TrainConfig, out: str | Path, resume: bool = False, progress: boo
               "train_wall_time_s": train_wall, "success_rate": final["metrics"]["success_rate"]}
     write_json_atomic(run / "status.json", status)
     return status
+
+
+def _term_as_interrupt() -> None:
+    """SIGTERM (a scheduler or `kill`) ends training like Ctrl-C: checkpoint, status "interrupted"."""
+    import signal
+    import threading
+
+    if threading.current_thread() is threading.main_thread():
+        def handler(signum, frame):
+            raise KeyboardInterrupt
+
+        signal.signal(signal.SIGTERM, handler)
 
 
 def copy_policy(run: Path, dest: Path) -> None:

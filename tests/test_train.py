@@ -133,3 +133,20 @@ def test_plateau_rule():
     assert flat[-1] is True
     moving_loss = PlateauRule(3, 0.01, 0.1)
     assert not any(moving_loss.update(0.5, -0.01 * (1 + i)) for i in range(8))
+
+
+def test_sigterm_checkpoints_and_marks_the_run_interrupted(tmp_path):
+    out = tmp_path / "run"
+    proc = subprocess.Popen([sys.executable, "-m", "fcca_mj.cli", "train", "--reward", str(REWARDS / "goal_only"),
+                             "--scenario", "open", "--total-steps", "100000", "--n-envs", "2", "--out", str(out),
+                             "--quiet", "--set", "n_steps=32", "--set", "batch_size=64", "--set", "n_epochs=1"],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.time() + 120
+    while time.time() < deadline and not (out / "status.json").exists():
+        time.sleep(0.2)
+    time.sleep(3)
+    proc.send_signal(signal.SIGTERM)
+    proc.wait(timeout=60)
+    status = json.loads((out / "status.json").read_text())
+    assert status["state"] == "interrupted" and status["env_steps"] > 0
+    assert (out / "checkpoints" / "policy.zip").exists()  # --resume can continue from here
