@@ -10,11 +10,11 @@ PER_AGENT = True  # each agent's reward depends only on its own rows of obs (che
 WEIGHTS = {
     "goal": 24.02,  # once, when the whole team has arrived (the episode ends then), only without a collision
     "collision": 65.93,  # per collision of this robot
-    "progress": 8.666,  # per metre of progress toward the own goal
+    "progress": 13.0,  # per metre of progress toward the own goal
     "formation": 1.875,  # per unit of formation error f
     "proximity": 1.375,  # 0 beyond 2 x hazard_distance, 1 at contact
     "velocity_stability": 0.1288,  # per m/s of velocity change between decisions
-    "time": 0.05285,  # per step while not yet at the goal
+    "time": 0.07928,  # per step while not yet at the goal
 }
 
 

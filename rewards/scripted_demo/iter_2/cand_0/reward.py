@@ -10,11 +10,11 @@ PER_AGENT = True  # each agent's reward depends only on its own rows of obs (che
 WEIGHTS = {
     "goal": 20.0,  # once, when the whole team has arrived (the episode ends then), only without a collision
     "collision": 112.5,  # per collision of this robot
-    "progress": 10.0,  # per metre of progress toward the own goal
+    "progress": 15.0,  # per metre of progress toward the own goal
     "formation": 2.25,  # per unit of formation error f
     "proximity": 2.25,  # 0 beyond 2 x hazard_distance, 1 at contact
     "velocity_stability": 0.1,  # per m/s of velocity change between decisions
-    "time": 0.05,  # per step while not yet at the goal
+    "time": 0.075,  # per step while not yet at the goal
 }
 
 

@@ -10,11 +10,11 @@ PER_AGENT = True  # each agent's reward depends only on its own rows of obs (che
 WEIGHTS = {
     "goal": 20.2,  # once, when the whole team has arrived (the episode ends then), only without a collision
     "collision": 133.9,  # per collision of this robot
-    "progress": 11.95,  # per metre of progress toward the own goal
+    "progress": 17.92,  # per metre of progress toward the own goal
     "formation": 1.862,  # per unit of formation error f
     "proximity": 1.961,  # 0 beyond 2 x hazard_distance, 1 at contact
     "velocity_stability": 0.1286,  # per m/s of velocity change between decisions
-    "time": 0.05871,  # per step while not yet at the goal
+    "time": 0.08806,  # per step while not yet at the goal
 }
 
 
