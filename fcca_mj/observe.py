@@ -10,7 +10,6 @@ are in the world frame. Units: metres, seconds, radians.
 
 from __future__ import annotations
 
-import dataclasses
 import inspect
 import textwrap
 from dataclasses import dataclass
@@ -125,10 +124,6 @@ def sample_reward_obs(n_agents: int = 3, seed: int = 0) -> RewardObs:
                              formation_error=np.full(n_agents, rng.uniform(0, 1))),
         dt=0.1, max_speed=1.25, goal_tolerance=0.3, hazard_distance=0.2, step=int(rng.integers(0, 300)),
     )
-
-
-def fields(cls) -> list[str]:
-    return [f.name for f in dataclasses.fields(cls)]
 
 
 # --- building observations from the simulator state (batched over envs) ------

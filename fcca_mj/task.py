@@ -79,16 +79,6 @@ class EnvObsView:
         self.hazard_distance, self.step = obs.hazard_distance, step
 
 
-def _index(obs: RewardObs, i: int, step: int) -> RewardObs:
-    """A full RewardObs of env i (read-only views), for callers that need the real dataclasses."""
-    parts = {}
-    for name in ("agent", "formation", "obstacles", "events", "previous"):
-        group = getattr(obs, name)
-        parts[name] = type(group)(**{k: v[i] for k, v in vars(group).items()})
-    return RewardObs(**parts, dt=obs.dt, max_speed=obs.max_speed, goal_tolerance=obs.goal_tolerance,
-                     hazard_distance=obs.hazard_distance, step=step)
-
-
 def _flatten(obs: RewardObs, step: np.ndarray) -> RewardObs:
     """All envs' agents along one agent axis (E x N); `step` per agent."""
     parts = {}
@@ -139,6 +129,7 @@ class FCCATask:
         self._acc = {k: np.zeros(e) for k in ("f_sum", "accel_sum", "hazard_incidents", "hazard_steps")}
         self._rob_coll = np.zeros(e, dtype=bool)
         self._obs_coll = np.zeros(e, dtype=bool)
+        self._out = np.zeros(e, dtype=bool)
         self.last_obs: RewardObs | None = None
 
     # -- episodes ---------------------------------------------------------------------------------------
@@ -168,6 +159,7 @@ class FCCATask:
         self._collided[idx] = False
         self._rob_coll[idx] = False
         self._obs_coll[idx] = False
+        self._out[idx] = False
         self._arrived_at[idx] = -1
         for v in self._acc.values():
             v[idx] = 0.0
@@ -241,7 +233,6 @@ class FCCATask:
         return rewards, components, terminated, truncated, infos
 
     def _rewards(self, obs: RewardObs):
-        e, n = self.n_envs, self.n
         if getattr(self.reward_fn, "per_agent", False):
             rewards, components = self._rewards_all_agents(obs)
         else:
@@ -340,7 +331,7 @@ class FCCATask:
         return EpisodeMetrics(
             seed=self.episodes[i].seed, success=success, collision=bool(self._collided[i]),
             robot_collision=bool(self._rob_coll[i]), obstacle_collision=bool(self._obs_coll[i]),
-            timeout=bool(truncated and not success), out_of_bounds=bool(getattr(self, "_out", np.zeros(1))[i]),
+            timeout=bool(truncated and not success), out_of_bounds=bool(self._out[i]),
             unstable=bool(self.sim.unstable()[i]), hazard_incidents=int(self._acc["hazard_incidents"][i]),
             hazard_steps=int(self._acc["hazard_steps"][i]),
             formation_error=float(self._acc["f_sum"][i] / max(until, 1)),

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import csv
 import json
-import shutil
 import time
 from pathlib import Path
 from typing import Literal
@@ -333,9 +332,3 @@ def _term_as_interrupt() -> None:
             raise KeyboardInterrupt
 
         signal.signal(signal.SIGTERM, handler)
-
-
-def copy_policy(run: Path, dest: Path) -> None:
-    for name in ("policy.zip", "vecnormalize.pkl", "eval.json"):
-        if (run / name).exists():
-            shutil.copy2(run / name, dest / name)

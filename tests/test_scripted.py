@@ -1,6 +1,5 @@
 """The scripted controller shows each scenario is solvable and the metrics make sense."""
 
-import numpy as np
 import pytest
 
 from fcca_mj.baselines import make_controller

@@ -1,14 +1,11 @@
 """Training: learns something measurable on `open`, fails cleanly, resumes after a kill."""
 
 import json
-import os
 import signal
 import subprocess
 import sys
 import time
-from pathlib import Path
 
-import numpy as np
 import pytest
 
 from fcca_mj import REWARDS
