@@ -245,6 +245,20 @@ def resolve_policy(path: str | Path) -> Path:
     return p
 
 
+def warm_start(model: PPO, path: str | Path) -> list[str]:
+    """Copy every parameter of the policy at `path` whose name and shape match into `model`.
+
+    Across scenarios (Algorithm 1 on `simple` -> Algorithm 2 on `complex`) the global state, hence the
+    critic's input layer, grows with the obstacle count, while the decentralized actor is the same; the
+    layers that do not match keep their fresh initialization. Returns their names.
+    """
+    state, old = model.policy.state_dict(), load_policy(path).policy.state_dict()
+    fresh = [name for name, value in state.items() if name not in old or old[name].shape != value.shape]
+    state.update({name: old[name].clone() for name in state if name not in fresh})
+    model.policy.load_state_dict(state)
+    return fresh
+
+
 def load_policy(path: str | Path) -> PPO:
     return PPO.load(resolve_policy(path), device="cpu", custom_objects={"policy_class": CTDEPolicy})
 
@@ -284,7 +298,8 @@ def train(cfg: TrainConfig, out: str | Path, resume: bool = False, progress: boo
                                    "log_std_init": cfg.log_std_init},
                     tensorboard_log=str(run / "tb"), seed=cfg.seed, device="cpu", verbose=0)
         if cfg.init_from:
-            model.set_parameters(str(resolve_policy(cfg.init_from)), exact_match=True, device="cpu")
+            fresh = warm_start(model, cfg.init_from)
+            write_json_atomic(run / "warm_start.json", {"from": str(resolve_policy(cfg.init_from)), "fresh": fresh})
         start = 0
     monitor = TrainMonitor(cfg, run, vec, start_steps=start, state=state, progress=progress)
     write_json_atomic(run / "status.json", {"state": "running", "env_steps": start})

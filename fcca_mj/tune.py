@@ -383,34 +383,6 @@ def run_candidate(job: dict) -> dict:
     return finalize_candidate(staging, final, result)
 
 
-def transfer_policy(src: str | Path, scenario: str, tier: str, dest: Path) -> list[str]:
-    """Warm start across scenarios (Algorithm 1 on `simple` -> Algorithm 2 on `complex`): the global state,
-    hence the critic's input layer, grows with the obstacle count, so `init_from` cannot load the policy as
-    it is. Every parameter whose name and shape match is copied (the whole decentralized actor); the rest
-    keep a fresh initialization. Writes a policy.zip that `init_from` loads; -> the names left fresh."""
-    from stable_baselines3 import PPO
-
-    from fcca_mj.env import FCCAVecEnv
-    from fcca_mj.policy import CTDEPolicy
-
-    old = load_policy(src)
-    new = PPO(CTDEPolicy, FCCAVecEnv(scenario, tier, n_envs=1), policy_kwargs=old.policy_kwargs, n_steps=64,
-              batch_size=64, device="cpu", seed=0, verbose=0)
-    state, old_state = new.policy.state_dict(), old.policy.state_dict()
-    fresh = []
-    for name, value in state.items():
-        if name in old_state and old_state[name].shape == value.shape:
-            state[name] = old_state[name].clone()
-        else:
-            fresh.append(name)
-    new.policy.load_state_dict(state)
-    dest.parent.mkdir(parents=True, exist_ok=True)
-    tmp = dest.with_name(f".{dest.stem}.tmp.zip")
-    new.save(tmp)
-    os.replace(tmp, dest)
-    return fresh
-
-
 # --- 4. executing candidates: in-process, local processes, or Ray ---------------------------------------------
 def require_ray():
     try:
@@ -673,13 +645,11 @@ def tune(cfg: TuneConfig, root: str | Path | None = None, resume: bool = False, 
                                               f"success >= eta {cfg.eta}") + f"; Algorithm 2 on {cfg.scenario}")
             scenario = scenarios[scenario_name]
             base = next((r for r in reversed(records) if r["chosen"] is not None), None)
-            init_from, transfer = (str(cand_dir(run_dir, base["iteration"], base["chosen"]) / "policy.zip")
-                                   if base else None), None
-            if base is not None and base["scenario"] != scenario_name:
-                dest = train_root / f"iter_{k}" / "init_from.zip"
-                transfer = {"from": init_from, "to": str(dest),
-                            "fresh": transfer_policy(init_from, scenario_name, cfg.tier, dest)}
-                init_from = str(dest)
+            init_from = str(cand_dir(run_dir, base["iteration"], base["chosen"]) / "policy.zip") if base else None
+            # across scenarios `init_from` copies the actor and re-initializes the critic's input layer
+            # (train.warm_start); each training dir's warm_start.json names the layers left fresh
+            transfer = ({"from": init_from, "from_scenario": base["scenario"], "to_scenario": scenario_name}
+                        if base is not None and base["scenario"] != scenario_name else None)
             n_cand = 1 if (k == 0 and cfg.start_reward) else cfg.candidates
             train_kwargs = {"final_eval_episodes": cfg.eval_episodes, **cfg.train_overrides,
                             "scenario": scenario_name, "tier": cfg.tier, "total_steps": cfg.total_steps,

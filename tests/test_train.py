@@ -147,3 +147,27 @@ def test_sigterm_checkpoints_and_marks_the_run_interrupted(tmp_path):
     status = json.loads((out / "status.json").read_text())
     assert status["state"] == "interrupted" and status["env_steps"] > 0
     assert (out / "checkpoints" / "policy.zip").exists()  # --resume can continue from here
+
+
+def test_init_from_warm_starts_across_obstacle_counts(tmp_path, tiny_policy):
+    """`open` (no obstacles) -> `simple` (3): the actor is copied, the critic's state input starts fresh."""
+    import torch
+
+    cfg = make_config(scenario="simple", total_steps=128, n_envs=2, n_steps=64, n_epochs=1, batch_size=128,
+                      eval_every=10**6, eval_episodes=1, final_eval_episodes=1, init_from=str(tiny_policy))
+    from fcca_mj.env import FCCAVecEnv
+    from stable_baselines3 import PPO
+
+    from fcca_mj.policy import CTDEPolicy
+    from fcca_mj.train import warm_start
+
+    model = PPO(CTDEPolicy, FCCAVecEnv("simple", n_envs=1), n_steps=64, batch_size=64, device="cpu", seed=3)
+    fresh = warm_start(model, tiny_policy)
+    # SB3 lists the shared extractor under three names; only the critic's state-input layer differs
+    assert fresh and all(name.endswith("features_extractor.critic.0.weight") for name in fresh)
+    src = load_policy(tiny_policy).policy.state_dict()
+    for name, value in model.policy.state_dict().items():
+        if name not in fresh:
+            assert torch.equal(value, src[name]), name
+    assert train(cfg, tmp_path / "run", progress=False)["state"] == "finished"
+    assert json.loads((tmp_path / "run" / "warm_start.json").read_text())["fresh"] == fresh
