@@ -130,6 +130,8 @@ class FCCATask:
         self._rob_coll = np.zeros(e, dtype=bool)
         self._obs_coll = np.zeros(e, dtype=bool)
         self._out = np.zeros(e, dtype=bool)
+        self._others = ~np.eye(n, dtype=bool)  # (i, j) pairs with j != i, row by row
+        self._desired_rel = np.zeros((e, n, n - 1, 2))  # teammates' goal offsets: fixed for an episode
         self.last_obs: RewardObs | None = None
 
     # -- episodes ---------------------------------------------------------------------------------------
@@ -149,6 +151,7 @@ class FCCATask:
             self.episodes[i] = ep
             self.goals[i] = ep.goals
             self._desired_lap[i] = fm.desired_laplacian(ep.goals)
+            self._desired_rel[i] = (ep.goals[None] - ep.goals[:, None])[self._others].reshape(self.n, self.n - 1, 2)
         idx = np.asarray(ids)
         self.step_count[idx] = 0
         pos = self.sim.robot_pos()[idx]
@@ -290,9 +293,8 @@ class FCCATask:
         dist = np.linalg.norm(goal_rel, axis=-1)
         speed = np.linalg.norm(vel, axis=-1)
         f = fm.formation_error(pos, self._desired_lap)
-        others = ~np.eye(n, dtype=bool)
-        teammates = (pos[:, None] - pos[:, :, None])[:, others].reshape(e, n, n - 1, 2)
-        desired = (self.goals[:, None] - self.goals[:, :, None])[:, others].reshape(e, n, n - 1, 2)
+        teammates = (pos[:, None] - pos[:, :, None])[:, self._others].reshape(e, n, n - 1, 2)
+        desired = self._desired_rel.view()  # the observation freezes its view, not the cache
         rel = opos[:, None] - pos[:, :, None]
         o_pos, o_vel, o_dist, o_mask = nearest_obstacles(rel, ogap, ovel, K_OBSTACLES)
         reached = dist < cfg.goal_tolerance
