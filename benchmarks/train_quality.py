@@ -2,6 +2,9 @@
 
     python benchmarks/train_quality.py --budget 2000000 --out benchmarks/results   # trains, then evaluates
     python benchmarks/train_quality.py --policy template=runs/template_complex --out benchmarks/results
+    python benchmarks/train_quality.py --rewards human paper_llm progress --init-from runs/bc_orca \
+        --budget 400000 --set encoder=deepset n_epochs=5 freeze_actor_steps=50000 learning_rate=2e-4 \
+        progress:end_on_collision=true --policy "bc(orca-f)=runs/bc_orca"     # fine-tuned from a BC warm start
 
 Trains each reward in --rewards at the same budget (unless a finished run is given with --policy
 NAME=RUN_DIR), then evaluates every policy and the classic controllers on `complex` / `planar` with
@@ -13,6 +16,7 @@ NAME=RUN_DIR), then evaluates every policy and the classic controllers on `compl
 from __future__ import annotations
 
 import argparse
+import json
 from pathlib import Path
 
 from fcca_mj import REWARDS
@@ -23,6 +27,20 @@ from fcca_mj.scenario import load_scenario
 from fcca_mj.train import load_policy, make_config, train
 
 
+def settings_for(reward: str, items: list[str]) -> dict:
+    """KEY=VALUE for every reward and REWARD:KEY=VALUE for one; values read as JSON where they parse."""
+    out = {}
+    for item in items:
+        key, _, value = item.partition("=")
+        target, _, key = key.rpartition(":")
+        if target in ("", reward):
+            try:
+                out[key] = json.loads(value)
+            except json.JSONDecodeError:
+                out[key] = value
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--rewards", nargs="*", default=["human", "paper_llm"], help="rewards/<name> to train")
@@ -31,6 +49,9 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--episodes", type=int, default=300)
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    ap.add_argument("--init-from", default=None, help="warm-start every training from this run (e.g. fcca-mj imitate)")
+    ap.add_argument("--set", nargs="*", default=[], metavar="[REWARD:]KEY=VALUE",
+                    help="training settings for all rewards, or for one with a REWARD: prefix")
     ap.add_argument("--orca-margin", type=float, default=0.1)
     ap.add_argument("--out", default="benchmarks/results")
     args = ap.parse_args()
@@ -42,11 +63,13 @@ def main() -> None:
     for name in args.rewards:
         if name in runs:
             continue
-        run = Path("runs") / f"quality_{name}_s{args.seed}"
+        tag = "_from_bc" if args.init_from else ""
+        run = Path("runs") / f"quality_{name}{tag}_s{args.seed}"
         if not (run / "eval.json").exists():
-            train(make_config(reward=str(REWARDS / name), scenario="complex", total_steps=args.budget,
-                              seed=args.seed), run, resume=(run / "checkpoints" / "policy.zip").exists())
-        runs[name] = str(run)
+            settings = dict(reward=str(REWARDS / name), scenario="complex", total_steps=args.budget, seed=args.seed,
+                            init_from=args.init_from, **settings_for(name, args.set))
+            train(make_config(**settings), run, resume=(run / "checkpoints" / "policy.zip").exists())
+        runs[f"{name} from BC" if args.init_from else name] = str(run)
 
     reports = []
     for name, run in runs.items():

@@ -113,6 +113,29 @@ def cmd_train(args) -> int:
     return 0
 
 
+# -- imitate ------------------------------------------------------------------------------------------
+def cmd_imitate(args) -> int:
+    from fcca_mj.imitate import imitate
+    from fcca_mj.train import make_config
+
+    for name in ("rounds", "steps-per-round", "epochs"):
+        _positive(name, getattr(args, name.replace("-", "_")))
+    _scenario(args.scenario)
+    kwargs = {k: v for k, v in dict(scenario=args.scenario, tier=args.tier, seed=args.seed, n_envs=args.n_envs,
+                                     encoder=args.encoder).items() if v is not None}
+    kwargs.update(_parse_sets(args.set))
+    cfg = make_config(**kwargs)
+    out = Path(args.out) if args.out else Path("runs") / f"bc_{args.controller}_{cfg.scenario}_s{cfg.seed}"
+    try:
+        summary = imitate(cfg, out, controller=args.controller, margin=args.margin, rounds=args.rounds,
+                          steps_per_round=args.steps_per_round, epochs=args.epochs, progress=not args.quiet)
+    except FileExistsError as err:
+        raise CLIError(str(err)) from None
+    print(f"behaviour cloning of {summary['teacher']}: success {summary['success_rate']:.2f} on 100 episodes; "
+          f"warm-start PPO from it with: fcca-mj train --init-from {out} --encoder {cfg.encoder}")
+    return 0
+
+
 # -- compare ------------------------------------------------------------------------------------------
 def cmd_compare(args) -> int:
     from fcca_mj.compare import compare, table_markdown, load_reports
@@ -309,6 +332,22 @@ def build_parser() -> argparse.ArgumentParser:
                    help="any other training setting (see fcca_mj.train.TrainConfig), e.g. --set n_epochs=5")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=cmd_train)
+
+    p = sub.add_parser("imitate", help="behaviour cloning (DAgger) of a classic controller: a warm start for train")
+    p.add_argument("--controller", default="orca-f", choices=["orca-f", "apf", "scripted"])
+    p.add_argument("--margin", type=float, default=0.1, help="ORCA-F safety margin [m]")
+    p.add_argument("--scenario", default="complex")
+    p.add_argument("--tier", default=None, choices=["planar", "wheeled"])
+    p.add_argument("--seed", type=int, default=None)
+    p.add_argument("--n-envs", type=int, default=None)
+    p.add_argument("--encoder", default=None, choices=["lstm", "deepset", "mlp"])
+    p.add_argument("--rounds", type=int, default=6, help="DAgger rounds (round 0: the teacher drives)")
+    p.add_argument("--steps-per-round", type=int, default=1500, help="team steps per env slot and round")
+    p.add_argument("--epochs", type=int, default=10, help="passes over the data after each round")
+    p.add_argument("--out", default=None, help="output directory (default: runs/bc_<controller>_<scenario>_s<seed>)")
+    p.add_argument("--set", action="append", metavar="KEY=VALUE", help="network/training setting (TrainConfig)")
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(func=cmd_imitate)
 
     p = sub.add_parser("tune", help="the LLM reward-design loop (Algorithms 1 and 2), K candidates per iteration")
     p.add_argument("--designer", default=None, choices=["scripted", "anthropic", "openai", "replay"],

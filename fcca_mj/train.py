@@ -66,6 +66,9 @@ class TrainConfig(BaseModel):
     loss_tolerance: float = Field(0.1, ge=0, description="relative policy-loss change that counts as converged")
     final_eval_episodes: int = Field(100, gt=0)
     init_from: str | None = Field(None, description="run directory or policy.zip to warm-start from")
+    freeze_actor_steps: int = Field(0, ge=0, description="env steps during which only the critic learns: after a "
+                                    "warm start (e.g. behaviour cloning) a fresh critic's noisy advantages would "
+                                    "otherwise undo the copied actor")
     torch_threads: int = Field(1, gt=0)
 
 
@@ -161,7 +164,12 @@ class TrainMonitor(BaseCallback):
             self.component_count += vec.component_steps
             vec.component_sums, vec.component_steps = {}, 0
 
+    def _on_training_start(self) -> None:
+        set_actor_trainable(self.model.policy, self.env_steps() >= self.cfg.freeze_actor_steps)
+
     def _on_rollout_start(self) -> None:
+        if self.env_steps() >= self.cfg.freeze_actor_steps:
+            set_actor_trainable(self.model.policy, True)
         v = self.model.logger.name_to_value.get("train/policy_gradient_loss")
         if v is not None:
             self.losses.append(float(v))
@@ -223,6 +231,13 @@ class TrainMonitor(BaseCallback):
         self.log_file.close()
 
 
+def set_actor_trainable(policy: CTDEPolicy, trainable: bool) -> None:
+    """Freeze or thaw the actor (trunk, action head, log std); frozen parameters get no gradient, Adam skips them."""
+    params = [*policy.features_extractor.actor.parameters(), *policy.action_net.parameters(), policy.log_std]
+    for p in params:
+        p.requires_grad_(trainable)
+
+
 def save_policy(model: PPO, directory: Path) -> None:
     """policy.zip and vecnormalize.pkl into directory, each through a rename so no half-file is left."""
     directory.mkdir(parents=True, exist_ok=True)
@@ -263,6 +278,16 @@ def load_policy(path: str | Path) -> PPO:
     return PPO.load(resolve_policy(path), device="cpu", custom_objects={"policy_class": CTDEPolicy})
 
 
+def build_model(cfg: TrainConfig, env, tensorboard_log: str | None = None) -> PPO:
+    """The PPO model of a training config (also the one `imitate` fits, so its policy.zip warm-starts `train`)."""
+    return PPO(CTDEPolicy, env, learning_rate=cfg.learning_rate, n_steps=cfg.n_steps,
+               batch_size=cfg.batch_size, n_epochs=cfg.n_epochs, gamma=cfg.gamma, gae_lambda=cfg.gae_lambda,
+               clip_range=cfg.clip_range, ent_coef=cfg.ent_coef, max_grad_norm=cfg.max_grad_norm,
+               policy_kwargs={"features_extractor_kwargs": {"encoder": cfg.encoder},
+                              "log_std_init": cfg.log_std_init},
+               tensorboard_log=tensorboard_log, seed=cfg.seed, device="cpu", verbose=0)
+
+
 def train(cfg: TrainConfig, out: str | Path, resume: bool = False, progress: bool = True) -> dict:
     """Train and evaluate; returns the final status dict. Never leaves a half-written policy."""
     run = Path(out)
@@ -290,13 +315,8 @@ def train(cfg: TrainConfig, out: str | Path, resume: bool = False, progress: boo
                          custom_objects={"policy_class": CTDEPolicy}, tensorboard_log=str(run / "tb"))
         start = state["env_steps"]
     else:
-        env = VecNormalize(vec, norm_obs=False, norm_reward=True, gamma=cfg.gamma)
-        model = PPO(CTDEPolicy, env, learning_rate=cfg.learning_rate, n_steps=cfg.n_steps,
-                    batch_size=cfg.batch_size, n_epochs=cfg.n_epochs, gamma=cfg.gamma, gae_lambda=cfg.gae_lambda,
-                    clip_range=cfg.clip_range, ent_coef=cfg.ent_coef, max_grad_norm=cfg.max_grad_norm,
-                    policy_kwargs={"features_extractor_kwargs": {"encoder": cfg.encoder},
-                                   "log_std_init": cfg.log_std_init},
-                    tensorboard_log=str(run / "tb"), seed=cfg.seed, device="cpu", verbose=0)
+        model = build_model(cfg, VecNormalize(vec, norm_obs=False, norm_reward=True, gamma=cfg.gamma),
+                            tensorboard_log=str(run / "tb"))
         if cfg.init_from:
             fresh = warm_start(model, cfg.init_from)
             write_json_atomic(run / "warm_start.json", {"from": str(resolve_policy(cfg.init_from)), "fresh": fresh})
