@@ -35,6 +35,12 @@ def _positive(name: str, value: int) -> None:
 
 
 # -- rollout / eval -------------------------------------------------------------------------------------
+def _policy_label(path: str) -> str:
+    """The run or reward directory a policy lives in: runs/x -> x, rewards/human/policy.zip -> human."""
+    p = Path(path)
+    return p.name if p.is_dir() else (p.parent.name or p.stem)
+
+
 def cmd_rollout(args) -> int:
     from fcca_mj.baselines import make_controller
     from fcca_mj.evaluate import controller_actor, evaluate, format_table
@@ -60,7 +66,7 @@ def cmd_eval(args) -> int:
     if args.policy is not None:
         from fcca_mj.train import load_policy
 
-        actor, name = policy_actor(load_policy(args.policy)), f"ppo:{Path(args.policy).parent.name or args.policy}"
+        actor, name = policy_actor(load_policy(args.policy)), f"ppo:{_policy_label(args.policy)}"
     else:
         if args.margin is not None and args.controller != "orca-f":
             raise CLIError("--margin applies to --controller orca-f only")

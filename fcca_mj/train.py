@@ -53,6 +53,8 @@ class TrainConfig(BaseModel):
     clip_range: float = Field(0.2, gt=0)
     ent_coef: float = Field(0.0, ge=0)
     max_grad_norm: float = Field(0.5, gt=0)
+    target_kl: float | None = Field(None, gt=0, description="stop an update's epochs early once the approximate KL "
+                                    "to the rollout policy exceeds 1.5 x this (SB3); keeps fine-tuning near a warm start")
     encoder: Literal["lstm", "deepset", "mlp"] = "lstm"
     log_std_init: float = Field(-0.5, description="initial log std of the Gaussian policy (SB3's default is 0: "
                                 "std 1 of the unit action, which makes the robots bump into each other at the start)")
@@ -283,7 +285,7 @@ def build_model(cfg: TrainConfig, env, tensorboard_log: str | None = None) -> PP
     return PPO(CTDEPolicy, env, learning_rate=cfg.learning_rate, n_steps=cfg.n_steps,
                batch_size=cfg.batch_size, n_epochs=cfg.n_epochs, gamma=cfg.gamma, gae_lambda=cfg.gae_lambda,
                clip_range=cfg.clip_range, ent_coef=cfg.ent_coef, max_grad_norm=cfg.max_grad_norm,
-               policy_kwargs={"features_extractor_kwargs": {"encoder": cfg.encoder},
+               target_kl=cfg.target_kl, policy_kwargs={"features_extractor_kwargs": {"encoder": cfg.encoder},
                               "log_std_init": cfg.log_std_init},
                tensorboard_log=tensorboard_log, seed=cfg.seed, device="cpu", verbose=0)
 

@@ -1,0 +1,32 @@
+"""The trained policy shipped beside its reward reproduces the success rate in its eval.json (issue #3)."""
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from fcca_mj import REWARDS
+
+SHIPPED = sorted(p.parent for p in REWARDS.glob("*/policy.zip"))
+
+
+def test_a_trained_policy_is_shipped_with_its_eval():
+    assert SHIPPED, "no rewards/<name>/policy.zip"
+    for reward in SHIPPED:
+        report = json.loads((reward / "eval.json").read_text())
+        assert report["scenario"] == "complex" and report["tier"] == "planar"
+        assert report["seeds"] == [0, 1, 2] and report["episodes"] == 300  # the paper's protocol
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("reward", SHIPPED, ids=lambda p: p.name)
+def test_fcca_mj_eval_reproduces_the_shipped_success_rate(reward, tmp_path):
+    shipped = json.loads((reward / "eval.json").read_text())
+    out = tmp_path / "eval.json"
+    run = subprocess.run([sys.executable, "-m", "fcca_mj.cli", "eval", "--policy", str(reward / "policy.zip"),
+                          "--scenario", "complex", "--tier", "planar", "--episodes", "300", "--seeds", "0",
+                          "--json", str(out), "--quiet"], capture_output=True, text=True)
+    assert run.returncode == 0, run.stderr
+    again = json.loads(out.read_text())["per_seed"]["0"]["success_rate"]
+    assert abs(again - shipped["per_seed"]["0"]["success_rate"]) <= 0.03, (again, shipped["per_seed"]["0"])
