@@ -63,6 +63,8 @@ def main() -> None:
     ap.add_argument("--scenario", default="complex")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--workers", type=int, default=None)
+    ap.add_argument("--start-policy", default=None, help="warm start of iteration 0 and of the human run "
+                    "(e.g. an `fcca-mj imitate` clone); default: both from scratch")
     ap.add_argument("--human-budget", choices=["total", "lineage"], default="total")
     ap.add_argument("--train", action="append", default=[], metavar="KEY=VALUE", help="TrainConfig override")
     ap.add_argument("--out", default="runs/bench_tune_quality", help="output directory")
@@ -74,7 +76,7 @@ def main() -> None:
         overrides = {**TINY_TRAIN, **overrides}
     out = Path(args.out)
     root, runs = out / "rewards", out / "runs"
-    name = f"scripted_goal_only_{args.scenario}_s{args.seed}"
+    name = f"scripted_goal_only_{args.scenario}_s{args.seed}" + ("_from_policy" if args.start_policy else "")
     t0 = time.perf_counter()
 
     # 1. the tuning run (resumed if this --out already holds it)
@@ -86,7 +88,7 @@ def main() -> None:
                                total_steps=args.budget, init_iterations=0, scenario=args.scenario,
                                start_reward=str(REWARDS / "goal_only"), seed=args.seed,
                                eval_episodes=args.eval_episodes, workers=args.workers, runs_root=str(runs.resolve()),
-                               train_overrides=overrides)
+                               train_overrides=overrides, start_policy=args.start_policy)
         tune(cfg, root=root)
     run, records = load_run(root / name)
     cfg = run["config"]
@@ -101,11 +103,12 @@ def main() -> None:
 
     # 2. the human reward with the same total budget, evaluated on the same episodes
     budget = max(1, total_steps if args.human_budget == "total" else lineage_steps)
-    hdir = runs / f"human_{args.scenario}_s{args.seed}_{budget}"
+    start = cfg.get("start_policy")
+    hdir = runs / (f"human_{args.scenario}_s{args.seed}_{budget}" + ("_from_policy" if start else ""))
     status = read_json(hdir / "status.json") if (hdir / "status.json").exists() else {}
     if status.get("state") != "finished":
         tc = make_config(**{**cfg["train_overrides"], "reward": str(REWARDS / "human"), "scenario": args.scenario,
-                            "total_steps": budget, "seed": args.seed})
+                            "total_steps": budget, "seed": args.seed, "init_from": start})
         status = train(tc, hdir, resume=(hdir / "checkpoints" / "policy.zip").exists(), progress=False)
     human = None
     if status.get("state") == "finished":
@@ -117,7 +120,7 @@ def main() -> None:
     result = {"schema": SCHEMA, "scenario": args.scenario, "designer": run["designer"], "start_reward": "goal_only",
               "budget_per_candidate": cfg["total_steps"], "iterations": cfg["iterations"],
               "candidates": cfg["candidates"], "eval_episodes": cfg["eval_episodes"], "eval_seed": cfg["seed"],
-              "train_overrides": cfg["train_overrides"], "tuning_total_env_steps": total_steps,
+              "train_overrides": cfg["train_overrides"], "start_policy": start, "tuning_total_env_steps": total_steps,
               "human_budget": args.human_budget, "human_total_steps": budget, "per_iteration": rows,
               "human": human, "human_status": status.get("state"), "run_dir": str(root / name),
               "wall_time_s": round(time.perf_counter() - t0, 1), "git_revision": git_revision(), "tiny": args.tiny}
@@ -127,7 +130,9 @@ def main() -> None:
              f"{cfg['candidates']} candidate(s) x {cfg['total_steps']} steps per iteration; every version evaluated "
              f"on the same {cfg['eval_episodes']} episodes (seed {cfg['seed']}). The human reward was trained for "
              f"{budget} steps ({args.human_budget} budget of the tuning run: {total_steps} steps in all, "
-             f"{lineage_steps} along the chosen chain)." + (" **Tiny smoke run: the numbers mean nothing.**"
+             f"{lineage_steps} along the chosen chain)."
+             + (f" Iteration 0 and the human run start from the policy {start}, not from scratch." if start else "")
+             + (" **Tiny smoke run: the numbers mean nothing.**"
                                                             if args.tiny else ""), "",
              "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in rows:

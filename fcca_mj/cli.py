@@ -170,8 +170,8 @@ def cmd_scenario_show(args) -> int:
 
 # -- tune / report ------------------------------------------------------------------------------------
 TUNE_OPTIONS = ("run", "designer", "model", "base_url", "replay_from", "max_attempts", "iterations", "candidates",
-                "total_steps", "eta", "init_iterations", "init_scenario", "scenario", "start_reward", "tier", "seed",
-                "eval_episodes", "backend", "workers", "runs_root")
+                "total_steps", "eta", "init_iterations", "init_scenario", "scenario", "start_reward", "start_policy",
+                "tier", "seed", "eval_episodes", "backend", "workers", "runs_root")
 
 
 def _train_overrides(items: list[str] | None) -> dict | None:
@@ -371,6 +371,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--init-scenario", default=None, help="Algorithm 1 scenario (default simple)")
     p.add_argument("--scenario", default=None, help="Algorithm 2 scenario (default complex)")
     p.add_argument("--start-reward", default=None, help="reward dir/file used as iteration 0 (e.g. rewards/goal_only)")
+    p.add_argument("--start-policy", default=None,
+                   help="policy iteration 0 trains from (e.g. an `fcca-mj imitate` clone; default: from scratch)")
     p.add_argument("--tier", default=None, choices=["planar", "wheeled"])
     p.add_argument("--seed", type=int, default=None)
     p.add_argument("--eval-episodes", type=int, default=None, help="evaluation episodes per candidate (default 20)")

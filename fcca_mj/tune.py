@@ -91,6 +91,8 @@ class TuneConfig(BaseModel):
     init_scenario: str = "simple"
     scenario: str = "complex"
     start_reward: str | None = Field(None, description="reward dir/file used as iteration 0 instead of a design")
+    start_policy: str | None = Field(None, description="policy (run dir or policy.zip) iteration 0 trains from, "
+                                      "e.g. an `fcca-mj imitate` clone; later iterations start from the last chosen one")
     tier: Literal["planar", "wheeled"] = "planar"
     seed: int = Field(0, description="training seed of iteration k is seed + k; evaluation seed is seed")
     eval_episodes: int = Field(20, gt=0)
@@ -604,6 +606,13 @@ def tune(cfg: TuneConfig, root: str | Path | None = None, resume: bool = False, 
         from fcca_mj.reward_api import load_reward
 
         load_reward(cfg.start_reward)
+    if cfg.start_policy:
+        from fcca_mj.train import resolve_policy
+
+        try:
+            resolve_policy(cfg.start_policy)
+        except TrainError as err:
+            raise TuneError(f"start_policy: {err}") from None
     designer = build_designer(cfg)
     if resume:
         created = read_json(run_dir / "run.json").get("created", "")
@@ -614,7 +623,7 @@ def tune(cfg: TuneConfig, root: str | Path | None = None, resume: bool = False, 
         created = time.strftime("%Y-%m-%dT%H:%M:%S")
     # paths are stored absolute so that `--resume` works from any directory
     absolute = {"runs_root": str(runs_root(cfg).resolve())}
-    for key in ("start_reward", "replay_from"):
+    for key in ("start_reward", "start_policy", "replay_from"):
         value = getattr(cfg, key)
         if value and Path(value).exists():
             absolute[key] = str(Path(value).resolve())
@@ -645,7 +654,8 @@ def tune(cfg: TuneConfig, root: str | Path | None = None, resume: bool = False, 
                                               f"success >= eta {cfg.eta}") + f"; Algorithm 2 on {cfg.scenario}")
             scenario = scenarios[scenario_name]
             base = next((r for r in reversed(records) if r["chosen"] is not None), None)
-            init_from = str(cand_dir(run_dir, base["iteration"], base["chosen"]) / "policy.zip") if base else None
+            init_from = (str(cand_dir(run_dir, base["iteration"], base["chosen"]) / "policy.zip") if base
+                         else cfg.start_policy)
             # across scenarios `init_from` copies the actor and re-initializes the critic's input layer
             # (train.warm_start); each training dir's warm_start.json names the layers left fresh
             transfer = ({"from": init_from, "from_scenario": base["scenario"], "to_scenario": scenario_name}

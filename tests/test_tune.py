@@ -204,6 +204,19 @@ def test_config_errors(tmp_path):
         tune(make_tune_config(run="absent"), root=tmp_path, resume=True)
     with pytest.raises(TuneError, match="replay-from"):
         tune(make_tune_config(run="r", designer="replay"), root=tmp_path)
+    with pytest.raises(TuneError, match="start_policy: policy not found"):
+        tune(make_tune_config(run="p", start_policy=str(tmp_path / "nowhere")), root=tmp_path)
+
+
+@pytest.mark.slow
+def test_start_policy_warm_starts_the_first_iteration(tmp_path, tiny_policy):
+    cfg = tiny_config(tmp_path, iterations=1, candidates=1, init_iterations=0, scenario="open",
+                      start_policy=str(tiny_policy))
+    tune(cfg, root=tmp_path / "rewards")
+    run = check_run_dir(tmp_path / "rewards" / "t", iterations=1, candidates=1)
+    assert Path(run["config"]["start_policy"]) == tiny_policy.resolve()
+    warm = json.loads((tmp_path / "runs" / "t" / "iter_0" / "cand_0" / "warm_start.json").read_text())
+    assert warm["from"] == str(tiny_policy.resolve() / "policy.zip") and warm["fresh"] == []
 
 
 def test_ray_backend(monkeypatch):
