@@ -16,11 +16,11 @@ NAME=RUN_DIR), then evaluates every policy and the classic controllers on `compl
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
 from fcca_mj import REWARDS
 from fcca_mj.baselines import make_controller
+from fcca_mj.cli import _parse_sets
 from fcca_mj.compare import compare
 from fcca_mj.evaluate import controller_actor, evaluate, format_table, policy_actor
 from fcca_mj.scenario import load_scenario
@@ -28,17 +28,13 @@ from fcca_mj.train import load_policy, make_config, train
 
 
 def settings_for(reward: str, items: list[str]) -> dict:
-    """KEY=VALUE for every reward and REWARD:KEY=VALUE for one; values read as JSON where they parse."""
-    out = {}
+    """KEY=VALUE for every reward and REWARD:KEY=VALUE for one (values parsed as `fcca-mj train --set` does)."""
+    mine = []
     for item in items:
-        key, _, value = item.partition("=")
-        target, _, key = key.rpartition(":")
+        target = item.partition("=")[0].rpartition(":")[0]
         if target in ("", reward):
-            try:
-                out[key] = json.loads(value)
-            except json.JSONDecodeError:
-                out[key] = value
-    return out
+            mine.append(item.removeprefix(f"{target}:"))
+    return _parse_sets(mine)
 
 
 def main() -> None:

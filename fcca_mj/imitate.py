@@ -28,7 +28,7 @@ from fcca_mj.train import TrainConfig, build_model, save_policy
 ACTOR_INPUTS = ("agent", "obstacles", "obstacle_mask")
 
 
-def collect(vec: FCCAVecEnv, teacher, student, steps: int, rng: np.random.Generator) -> dict[str, np.ndarray]:
+def collect(vec: FCCAVecEnv, teacher, student, steps: int) -> dict[str, np.ndarray]:
     """`steps` team steps driven by the student (or the teacher if student is None), labelled by the teacher."""
     task = vec.task
     buf: dict[str, list] = {k: [] for k in (*ACTOR_INPUTS, "action")}
@@ -54,7 +54,6 @@ def fit(policy, data: dict[str, np.ndarray], epochs: int, batch_size: int, lr: f
     tensors = {k: torch.as_tensor(v) for k, v in data.items()}
     n = len(tensors["action"])
     gen = torch.Generator().manual_seed(seed)
-    loss_sum = 0.0
     for _ in range(epochs):
         order, loss_sum, batches = torch.randperm(n, generator=gen), 0.0, 0
         for start in range(0, n, batch_size):
@@ -85,13 +84,12 @@ def imitate(cfg: TrainConfig, out: str | Path, controller: str = "orca-f", margi
     vec = FCCAVecEnv(scenario, cfg.tier, n_envs=cfg.n_envs, seed=cfg.seed, end_on_collision=True)
     model = build_model(cfg, vec)
     vec.task.reset()
-    rng = np.random.default_rng(cfg.seed)
     data: dict[str, np.ndarray] | None = None
     log = []
     t0 = time.perf_counter()
     for r in tqdm(range(rounds), desc="dagger", unit="round", disable=not progress):
         student = None if r == 0 else policy_actor(model)
-        new = collect(vec, teacher, student, steps_per_round, rng)
+        new = collect(vec, teacher, student, steps_per_round)
         data = new if data is None else {k: np.concatenate([data[k], new[k]]) for k in data}
         loss = fit(model.policy, data, epochs, cfg.batch_size, lr, cfg.seed + r)
         m = evaluate(scenario, cfg.tier, policy_actor(model), "bc", seeds=[cfg.seed], n_per_seed=eval_episodes,
@@ -103,6 +101,7 @@ def imitate(cfg: TrainConfig, out: str | Path, controller: str = "orca-f", margi
     label = getattr(teacher, "label", teacher.name)
     final = evaluate(scenario, cfg.tier, policy_actor(model), f"bc:{label}", seeds=[cfg.seed], n_per_seed=100,
                      progress=progress, out=run / "eval.json")
-    summary = {"teacher": label, "config": cfg.model_dump(), "rounds": log, "wall_s": time.perf_counter() - t0, "success_rate": final["metrics"]["success_rate"]}
+    summary = {"teacher": label, "config": cfg.model_dump(), "rounds": log, "wall_s": time.perf_counter() - t0,
+               "success_rate": final["metrics"]["success_rate"]}
     write_json_atomic(run / "imitate.json", summary)
     return summary

@@ -166,12 +166,9 @@ class TrainMonitor(BaseCallback):
             self.component_count += vec.component_steps
             vec.component_sums, vec.component_steps = {}, 0
 
-    def _on_training_start(self) -> None:
-        set_actor_trainable(self.model.policy, self.env_steps() >= self.cfg.freeze_actor_steps)
-
     def _on_rollout_start(self) -> None:
-        if self.env_steps() >= self.cfg.freeze_actor_steps:
-            set_actor_trainable(self.model.policy, True)
+        # before every rollout, hence before every update: the actor learns once freeze_actor_steps have passed
+        set_actor_trainable(self.model.policy, self.env_steps() >= self.cfg.freeze_actor_steps)
         v = self.model.logger.name_to_value.get("train/policy_gradient_loss")
         if v is not None:
             self.losses.append(float(v))

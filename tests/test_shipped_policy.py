@@ -28,5 +28,7 @@ def test_fcca_mj_eval_reproduces_the_shipped_success_rate(reward, tmp_path):
                           "--scenario", "complex", "--tier", "planar", "--episodes", "300", "--seeds", "0",
                           "--json", str(out), "--quiet"], capture_output=True, text=True)
     assert run.returncode == 0, run.stderr
-    again = json.loads(out.read_text())["per_seed"]["0"]["success_rate"]
+    report = json.loads(out.read_text())
+    assert report["controller"] == f"ppo:{reward.name}"  # named after the directory the policy lives in
+    again = report["per_seed"]["0"]["success_rate"]
     assert abs(again - shipped["per_seed"]["0"]["success_rate"]) <= 0.03, (again, shipped["per_seed"]["0"])

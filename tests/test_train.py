@@ -171,3 +171,14 @@ def test_init_from_warm_starts_across_obstacle_counts(tmp_path, tiny_policy):
             assert torch.equal(value, src[name]), name
     assert train(cfg, tmp_path / "run", progress=False)["state"] == "finished"
     assert json.loads((tmp_path / "run" / "warm_start.json").read_text())["fresh"] == fresh
+
+
+def test_build_model_passes_the_fine_tuning_settings_to_ppo():
+    from fcca_mj.env import FCCAVecEnv
+    from fcca_mj.train import build_model
+
+    model = build_model(make_config(target_kl=0.01, n_epochs=3, encoder="deepset"), FCCAVecEnv("open", n_envs=1))
+    assert model.target_kl == 0.01 and model.n_epochs == 3
+    assert model.policy.features_extractor.actor.obstacles.kind == "deepset"
+    with pytest.raises(TrainError, match="target_kl"):
+        make_config(target_kl=-1)
