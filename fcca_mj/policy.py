@@ -10,6 +10,12 @@ Default networks are the paper's: obstacles through an LSTM (hidden 128) and
 an MLP (128), the agent's own features through an MLP (128), concatenated, then
 a linear layer with ReLU; value: an MLP (256) on the global state. `deepset`
 (permutation-invariant sum pooling) and `mlp` (flattened obstacles) are options.
+
+`critic_input="global+local"` gives the value MLP the agent's own local view
+as well (MAPPO's agent-specific global state, Yu et al. 2022): world
+coordinates alone make "this robot is 0.4 m from an obstacle and closing" a
+hard function to fit, and a critic that cannot see an imminent collision gives
+avoidance no advantage signal. The actor is unchanged and stays decentralized.
 """
 
 from __future__ import annotations
@@ -21,6 +27,7 @@ from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from torch import nn
 
 ENCODERS = ("lstm", "deepset", "mlp")
+CRITIC_INPUTS = ("global", "global+local")
 
 
 class ObstacleEncoder(nn.Module):
@@ -71,17 +78,27 @@ class CTDEExtractor(BaseFeaturesExtractor):
     """Features = [actor trunk (local obs) | critic trunk (global state)]."""
 
     def __init__(self, observation_space: spaces.Dict, hidden: int = 128, critic_hidden: int = 256,
-                 encoder: str = "lstm"):
+                 encoder: str = "lstm", critic_input: str = "global"):
+        if critic_input not in CRITIC_INPUTS:
+            raise ValueError(f"critic_input must be one of {CRITIC_INPUTS}, got {critic_input!r}")
         k, f = observation_space["obstacles"].shape
+        agent_dim = observation_space["agent"].shape[0]
         self.actor_dim = hidden
+        self.critic_local = critic_input == "global+local"
         super().__init__(observation_space, features_dim=hidden + critic_hidden)
-        self.actor = ActorEncoder(observation_space["agent"].shape[0], k, f, hidden, encoder)
-        self.critic = nn.Sequential(nn.Linear(observation_space["state"].shape[0], critic_hidden), nn.ReLU(),
+        self.actor = ActorEncoder(agent_dim, k, f, hidden, encoder)
+        critic_in = observation_space["state"].shape[0] + (agent_dim + k * (f + 1) if self.critic_local else 0)
+        self.critic = nn.Sequential(nn.Linear(critic_in, critic_hidden), nn.ReLU(),
                                     nn.Linear(critic_hidden, critic_hidden), nn.ReLU())
+
+    def critic_view(self, obs: dict[str, torch.Tensor]) -> torch.Tensor:
+        if not self.critic_local:
+            return obs["state"]
+        return torch.cat([obs["state"], obs["agent"], obs["obstacles"].flatten(1), obs["obstacle_mask"]], dim=-1)
 
     def forward(self, obs: dict[str, torch.Tensor]) -> torch.Tensor:
         a = self.actor(obs["agent"], obs["obstacles"], obs["obstacle_mask"])
-        return torch.cat([a, self.critic(obs["state"])], dim=-1)
+        return torch.cat([a, self.critic(self.critic_view(obs))], dim=-1)
 
 
 class SplitLatent(nn.Module):
@@ -104,12 +121,28 @@ class SplitLatent(nn.Module):
 
 
 class CTDEPolicy(ActorCriticPolicy):
-    """ActorCriticPolicy with the CTDE split; pass encoder options through `features_extractor_kwargs`."""
+    """ActorCriticPolicy with the CTDE split; pass encoder options through `features_extractor_kwargs`.
 
-    def __init__(self, observation_space, action_space, lr_schedule, **kwargs):
+    `bounded_mean=True` puts a tanh on the Gaussian's mean. The env clips actions to [-1, 1], and a
+    reward for speed pushes an unbounded mean far past the bound (1.5-2.3 after 700k steps of
+    `rewards/progress`): then nearly every sample clips to the same corner, the robot can no longer
+    explore a sideways step, and PPO stays on the straight line. A bounded mean keeps the samples
+    spread across the box.
+    """
+
+    def __init__(self, observation_space, action_space, lr_schedule, bounded_mean: bool = False, **kwargs):
         kwargs.setdefault("features_extractor_class", CTDEExtractor)
         kwargs.setdefault("share_features_extractor", True)
+        self.bounded_mean = bounded_mean
         super().__init__(observation_space, action_space, lr_schedule, **kwargs)
+
+    def _build(self, lr_schedule) -> None:
+        super()._build(lr_schedule)
+        if self.bounded_mean:  # the same Linear (already in the optimizer) followed by tanh
+            self.action_net = nn.Sequential(self.action_net, nn.Tanh())
+
+    def _get_constructor_parameters(self) -> dict:
+        return {**super()._get_constructor_parameters(), "bounded_mean": self.bounded_mean}
 
     def _build_mlp_extractor(self) -> None:
         fx = self.features_extractor

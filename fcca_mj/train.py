@@ -56,6 +56,11 @@ class TrainConfig(BaseModel):
     target_kl: float | None = Field(None, gt=0, description="stop an update's epochs early once the approximate KL "
                                     "to the rollout policy exceeds 1.5 x this (SB3); keeps fine-tuning near a warm start")
     encoder: Literal["lstm", "deepset", "mlp"] = "lstm"
+    critic_input: Literal["global", "global+local"] = Field(
+        "global", description="what the value network reads: the global state (the paper's CTDE critic), or the "
+        "global state plus the agent's local view (MAPPO's agent-specific state; the actor is the same either way)")
+    bounded_mean: bool = Field(False, description="tanh on the policy's mean action, so it cannot drift past the "
+                               "env's [-1, 1] clip where every sample becomes the same action (see CTDEPolicy)")
     log_std_init: float = Field(-0.5, description="initial log std of the Gaussian policy (SB3's default is 0: "
                                 "std 1 of the unit action, which makes the robots bump into each other at the start)")
     team_reward: float = Field(0.5, ge=0, le=1, description="weight of the team mean in each agent's reward")
@@ -282,8 +287,9 @@ def build_model(cfg: TrainConfig, env, tensorboard_log: str | None = None) -> PP
     return PPO(CTDEPolicy, env, learning_rate=cfg.learning_rate, n_steps=cfg.n_steps,
                batch_size=cfg.batch_size, n_epochs=cfg.n_epochs, gamma=cfg.gamma, gae_lambda=cfg.gae_lambda,
                clip_range=cfg.clip_range, ent_coef=cfg.ent_coef, max_grad_norm=cfg.max_grad_norm,
-               target_kl=cfg.target_kl, policy_kwargs={"features_extractor_kwargs": {"encoder": cfg.encoder},
-                              "log_std_init": cfg.log_std_init},
+               target_kl=cfg.target_kl, policy_kwargs={"features_extractor_kwargs": {"encoder": cfg.encoder,
+                                                                       "critic_input": cfg.critic_input},
+                              "log_std_init": cfg.log_std_init, "bounded_mean": cfg.bounded_mean},
                tensorboard_log=tensorboard_log, seed=cfg.seed, device="cpu", verbose=0)
 
 

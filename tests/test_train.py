@@ -182,3 +182,52 @@ def test_build_model_passes_the_fine_tuning_settings_to_ppo():
     assert model.policy.features_extractor.actor.obstacles.kind == "deepset"
     with pytest.raises(TrainError, match="target_kl"):
         make_config(target_kl=-1)
+
+
+@pytest.mark.parametrize("critic_input", ["global", "global+local"])
+def test_critic_input_decides_what_the_value_reads_and_never_the_actor(critic_input):
+    """global: the value ignores the local view; global+local: it reads it. The actor never reads the state."""
+    import torch
+
+    from fcca_mj.env import FCCAVecEnv
+    from fcca_mj.train import build_model
+
+    env = FCCAVecEnv("simple", n_envs=2, seed=0)
+    model = build_model(make_config(encoder="deepset", critic_input=critic_input), env)
+    obs = {k: torch.as_tensor(v) for k, v in env.reset().items()}
+    local = {**obs, "obstacles": obs["obstacles"] + 0.5}
+    state = {**obs, "state": obs["state"] + 0.5}
+    with torch.no_grad():
+        value = model.policy.predict_values
+        action = lambda o: model.policy.get_distribution(o).distribution.mean  # noqa: E731
+        assert torch.equal(action(obs), action(state))
+        assert not torch.allclose(value(obs), value(state))
+        reads_local = not torch.allclose(value(obs), value(local))
+    assert reads_local == (critic_input == "global+local")
+    with pytest.raises(TrainError, match="critic_input"):
+        make_config(critic_input="local")
+
+
+def test_bounded_mean_keeps_the_mean_action_inside_the_clip_and_survives_save_and_load(tmp_path):
+    import torch
+
+    from fcca_mj.env import FCCAVecEnv
+    from fcca_mj.policy import DeterministicActor
+    from fcca_mj.train import build_model
+
+    env = FCCAVecEnv("simple", n_envs=1, seed=0)
+    obs = {k: torch.as_tensor(v) for k, v in env.reset().items()}
+    for bounded in (False, True):
+        model = build_model(make_config(encoder="deepset", bounded_mean=bounded), env)
+        linear = model.policy.action_net[0] if bounded else model.policy.action_net
+        with torch.no_grad():
+            linear.bias.fill_(5.0)  # what a speed reward does to an unbounded mean over training
+            mean = model.policy.get_distribution(obs).distribution.mean
+        assert (mean.abs().max() <= 1.0) == bounded
+        model.save(tmp_path / f"p{bounded}.zip")
+        loaded = load_policy(tmp_path / f"p{bounded}.zip")
+        assert loaded.policy.bounded_mean == bounded
+        with torch.no_grad():
+            assert torch.allclose(loaded.policy.get_distribution(obs).distribution.mean, mean)
+            actor = DeterministicActor(loaded.policy)
+            assert torch.allclose(actor(obs["agent"], obs["obstacles"], obs["obstacle_mask"]), mean.clamp(-1, 1))
