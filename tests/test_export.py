@@ -188,3 +188,15 @@ def test_deploy_imports_without_torch_or_mujoco(exported):
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert res.returncode == 0, res.stderr
     assert res.stdout.startswith("ok")
+
+
+def test_export_of_the_from_scratch_options_keeps_parity(tmp_path):
+    """Bounded mean + the agent-specific critic: the exported actor (tanh included) matches torch."""
+    from fcca_mj.env import FCCAVecEnv
+    from fcca_mj.export import export_onnx
+    from fcca_mj.train import build_model, make_config
+
+    cfg = make_config(scenario="simple", encoder="deepset", bounded_mean=True, critic_input="global+local")
+    build_model(cfg, FCCAVecEnv("simple", n_envs=1)).save(tmp_path / "policy.zip")
+    report = export_onnx(tmp_path / "policy.zip", tmp_path / "a.onnx", n_random=64, n_rollout=10, latency_runs=5)
+    assert report["parity_passed"] and report["max_abs_diff"] < 1e-4
