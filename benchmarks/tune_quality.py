@@ -3,13 +3,16 @@ on `complex`, per iteration, next to the human reward trained with the same tota
 
     python benchmarks/tune_quality.py --budget 200000 --iterations 5 [--candidates 2] [--out DIR]
     python benchmarks/tune_quality.py --tiny          # a smoke run of a few hundred steps (CI-sized)
+    python benchmarks/tune_quality.py ... --protocol-episodes 100   # also re-check on seeds 0-2 x 100
 
 Iteration 0 trains `rewards/goal_only` (Algorithm 1's start, here directly on `complex`: no
 `simple` phase); every later iteration trains the scripted designer's next candidates,
 warm-started from the last chosen policy. Every version and the human reward are evaluated on
 the same `--eval-episodes` episodes (evaluation seed = --seed). The human reward gets the total
 environment steps the whole tuning run used (all candidates of all iterations; `--human-budget
-lineage` gives it only the steps along the chosen warm-start chain instead).
+lineage` gives it only the steps along the chosen warm-start chain instead). 20 episodes decide the
+loop but are coarse (one episode is 5 points): `--protocol-episodes N` evaluates every chosen version
+and the human run again on seeds 0, 1, 2 x N episodes and adds a second table.
 
 Writes <out>/tune_quality.json (schema fcca-mj/bench/tune-quality/v1) and <out>/tune_quality.md;
 the tuning run itself lies in <out>/rewards/<run>/ (report it with `fcca-mj report`), training
@@ -34,6 +37,7 @@ from fcca_mj.tune import load_run, make_tune_config, read_json, resume_config, t
 SCHEMA = "fcca-mj/bench/tune-quality/v1"
 TINY_TRAIN = {"n_envs": 4, "n_steps": 32, "batch_size": 64, "n_epochs": 2, "eval_every": 128, "eval_episodes": 2,
               "final_eval_episodes": 2}
+PROTOCOL_SEEDS = (0, 1, 2)
 COLUMNS = (("success_rate", "success", 2), ("collision_rate", "collision", 2), ("avg_time_s", "time [s]", 2),
            ("formation_error", "formation (mean f)", 4), ("formation_error_sum", "formation (sum f)", 1),
            ("hazard_incidents", "hazard / ep", 2))
@@ -54,6 +58,13 @@ def _fmt(v, p):
     return "-" if v is None else f"{v:.{p}f}"
 
 
+def protocol(policy, tier: str, args, out: Path) -> dict:
+    """The policy on seeds 0-2 x --protocol-episodes (the loop itself decides on 20 episodes of one seed)."""
+    report = evaluate(load_scenario(args.scenario), tier, policy_actor(load_policy(policy)), f"ppo:{Path(policy).name}",
+                      seeds=list(PROTOCOL_SEEDS), n_per_seed=args.protocol_episodes, progress=False, out=out)
+    return {k: report["metrics"].get(k) for k, _, _ in COLUMNS}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--budget", type=int, default=200_000, help="environment steps per candidate")
@@ -66,6 +77,8 @@ def main() -> None:
     ap.add_argument("--start-policy", default=None, help="warm start of iteration 0 and of the human run "
                     "(e.g. an `fcca-mj imitate` clone); default: both from scratch")
     ap.add_argument("--human-budget", choices=["total", "lineage"], default="total")
+    ap.add_argument("--protocol-episodes", type=int, default=0, metavar="N",
+                    help="also evaluate every chosen version and the human run on seeds 0-2 x N episodes")
     ap.add_argument("--train", action="append", default=[], metavar="KEY=VALUE", help="TrainConfig override")
     ap.add_argument("--out", default="runs/bench_tune_quality", help="output directory")
     ap.add_argument("--tiny", action="store_true", help="smoke run: 256 steps, 2 iterations, 4 episodes")
@@ -100,6 +113,9 @@ def main() -> None:
         lineage_steps += r.get("env_steps") or 0
         rows.append({"iteration": r["iteration"], "chosen": r["chosen"], "env_steps": r.get("env_steps"),
                      "lineage_env_steps": lineage_steps, **{k: (r.get("metrics") or {}).get(k) for k, _, _ in COLUMNS}})
+        if args.protocol_episodes and r["chosen"] is not None:
+            policy = root / name / f"iter_{r['iteration']}" / f"cand_{r['chosen']}" / "policy.zip"
+            rows[-1]["protocol"] = protocol(policy, cfg["tier"], args, out / f"protocol_iter_{r['iteration']}.json")
 
     # 2. the human reward with the same total budget, evaluated on the same episodes
     budget = max(1, total_steps if args.human_budget == "total" else lineage_steps)
@@ -115,7 +131,10 @@ def main() -> None:
         report = evaluate(load_scenario(args.scenario), cfg["tier"], policy_actor(load_policy(hdir)), "ppo:human",
                           seeds=[cfg["seed"]], n_per_seed=cfg["eval_episodes"], progress=False,
                           out=out / "human_eval.json", extra={"env_steps": status.get("env_steps")})
-        human = {"env_steps": status.get("env_steps"), **{k: report["metrics"].get(k) for k, _, _ in COLUMNS}}
+        human = {"env_steps": status.get("env_steps"), "stop_reason": status.get("stop_reason"),
+                 **{k: report["metrics"].get(k) for k, _, _ in COLUMNS}}
+        if args.protocol_episodes:
+            human["protocol"] = protocol(hdir, cfg["tier"], args, out / "protocol_human.json")
 
     result = {"schema": SCHEMA, "scenario": args.scenario, "designer": run["designer"], "start_reward": "goal_only",
               "budget_per_candidate": cfg["total_steps"], "iterations": cfg["iterations"],
@@ -128,9 +147,10 @@ def main() -> None:
     head = ["version", "env steps", *(t for _, t, _ in COLUMNS)]
     lines = [f"# Tuning quality: scripted designer from goal_only on `{args.scenario}`", "",
              f"{cfg['candidates']} candidate(s) x {cfg['total_steps']} steps per iteration; every version evaluated "
-             f"on the same {cfg['eval_episodes']} episodes (seed {cfg['seed']}). The human reward was trained for "
+             f"on the same {cfg['eval_episodes']} episodes (seed {cfg['seed']}). The human reward was given "
              f"{budget} steps ({args.human_budget} budget of the tuning run: {total_steps} steps in all, "
-             f"{lineage_steps} along the chosen chain)."
+             f"{lineage_steps} along the chosen chain)"
+             + (f" and ran {human['env_steps']} (stop: {human['stop_reason']})." if human else ".")
              + (f" Iteration 0 and the human run start from the policy {start}, not from scratch." if start else "")
              + (" **Tiny smoke run: the numbers mean nothing.**"
                                                             if args.tiny else ""), "",
@@ -141,6 +161,13 @@ def main() -> None:
     if human:
         lines.append("| " + " | ".join(["human", str(human["env_steps"]), *(_fmt(human[k], p) for k, _, p in COLUMNS)])
                      + " |")
+    checked = [(f"iter {r['iteration']} (cand {r['chosen']})", r["protocol"]) for r in rows if r.get("protocol")]
+    checked += [("human", human["protocol"])] if human and human.get("protocol") else []
+    if checked:
+        lines += ["", f"The same policies on the protocol's seeds {', '.join(map(str, PROTOCOL_SEEDS))} x "
+                  f"{args.protocol_episodes} episodes:", "", "| " + " | ".join(head[:1] + head[2:]) + " |",
+                  "|" + "---|" * (len(head) - 1)]
+        lines += ["| " + " | ".join([label, *(_fmt(m.get(k), p) for k, _, p in COLUMNS)]) + " |" for label, m in checked]
     (out / "tune_quality.md").write_text("\n".join(lines) + "\n", encoding="utf-8")
     print("\n".join(lines))
     print(f"\nwrote {out / 'tune_quality.json'} and {out / 'tune_quality.md'}")
