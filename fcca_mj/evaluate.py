@@ -33,13 +33,25 @@ def controller_actor(controller) -> Actor:
 
 
 def policy_actor(model, deterministic: bool = True) -> Actor:
-    """Batched inference of an SB3 policy over every (env, agent) slot."""
+    """Batched inference of an SB3 policy over every (env, agent) slot.
+
+    Deterministic inference runs the decentralized actor alone (the mean action, clipped as SB3's
+    `predict` clips it), so a policy trained with one obstacle count can be evaluated with another: only
+    the critic's global state depends on it.
+    """
     import torch
+
+    from fcca_mj.policy import DeterministicActor
+
+    actor = DeterministicActor(model.policy) if deterministic else None
 
     def act(task: FCCATask) -> np.ndarray:
         obs = {k: v.reshape(-1, *v.shape[2:]) for k, v in task.policy_obs().items()}
         with torch.no_grad():
-            actions, _ = model.predict(obs, deterministic=deterministic)
+            if actor is not None:
+                actions = actor(*(torch.as_tensor(obs[k]) for k in ("agent", "obstacles", "obstacle_mask"))).numpy()
+            else:
+                actions, _ = model.predict(obs, deterministic=False)
         return actions.reshape(task.n_envs, task.n, 2)
 
     return act

@@ -231,3 +231,11 @@ def test_bounded_mean_keeps_the_mean_action_inside_the_clip_and_survives_save_an
             assert torch.allclose(loaded.policy.get_distribution(obs).distribution.mean, mean)
             actor = DeterministicActor(loaded.policy)
             assert torch.allclose(actor(obs["agent"], obs["obstacles"], obs["obstacle_mask"]), mean.clamp(-1, 1))
+
+
+def test_a_policy_trained_without_obstacles_evaluates_where_there_are_some(tiny_policy):
+    """Deterministic evaluation runs the actor alone: the critic's state size (per obstacle count) does not matter."""
+    model = load_policy(tiny_policy)
+    per_seed = run_episodes(load_scenario("simple"), "planar", policy_actor(model), seeds=[0], n_per_seed=2,
+                            n_envs=2, progress=False)
+    assert len(per_seed[0]) == 2 and all(m.steps > 0 for m in per_seed[0])
