@@ -124,10 +124,10 @@ class CTDEPolicy(ActorCriticPolicy):
     """ActorCriticPolicy with the CTDE split; pass encoder options through `features_extractor_kwargs`.
 
     `bounded_mean=True` puts a tanh on the Gaussian's mean. The env clips actions to [-1, 1], and a
-    reward for speed pushes an unbounded mean far past the bound (1.5-2.3 after 700k steps of
-    `rewards/progress`): then nearly every sample clips to the same corner, the robot can no longer
-    explore a sideways step, and PPO stays on the straight line. A bounded mean keeps the samples
-    spread across the box.
+    reward for speed pushes an unbounded mean far past the bound (1.4-2.3 after 700k steps of
+    `rewards/progress`): then nearly every sample clips to the same corner and the robot can no longer
+    explore a sideways step. A bounded mean keeps the samples spread across the box (measured: no gain
+    in success by itself; docs/training.md).
     """
 
     def __init__(self, observation_space, action_space, lr_schedule, bounded_mean: bool = False, **kwargs):
