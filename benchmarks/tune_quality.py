@@ -23,11 +23,11 @@ human run.
 from __future__ import annotations
 
 import argparse
-import json
 import time
 from pathlib import Path
 
 from fcca_mj import REWARDS
+from fcca_mj.cli import _parse_sets
 from fcca_mj.evaluate import evaluate, policy_actor, write_json_atomic
 from fcca_mj.metrics import git_revision
 from fcca_mj.scenario import load_scenario
@@ -43,24 +43,13 @@ COLUMNS = (("success_rate", "success", 2), ("collision_rate", "collision", 2), (
            ("hazard_incidents", "hazard / ep", 2))
 
 
-def parse_overrides(items: list[str]) -> dict:
-    out = {}
-    for item in items:
-        key, _, value = item.partition("=")
-        try:
-            out[key] = json.loads(value)
-        except json.JSONDecodeError:
-            out[key] = value
-    return out
-
-
 def _fmt(v, p):
     return "-" if v is None else f"{v:.{p}f}"
 
 
-def protocol(policy, tier: str, args, out: Path) -> dict:
+def protocol(policy, label: str, tier: str, args, out: Path) -> dict:
     """The policy on seeds 0-2 x --protocol-episodes (the loop itself decides on 20 episodes of one seed)."""
-    report = evaluate(load_scenario(args.scenario), tier, policy_actor(load_policy(policy)), f"ppo:{Path(policy).name}",
+    report = evaluate(load_scenario(args.scenario), tier, policy_actor(load_policy(policy)), label,
                       seeds=list(PROTOCOL_SEEDS), n_per_seed=args.protocol_episodes, progress=False, out=out)
     return {k: report["metrics"].get(k) for k, _, _ in COLUMNS}
 
@@ -83,7 +72,7 @@ def main() -> None:
     ap.add_argument("--out", default="runs/bench_tune_quality", help="output directory")
     ap.add_argument("--tiny", action="store_true", help="smoke run: 256 steps, 2 iterations, 4 episodes")
     args = ap.parse_args()
-    overrides = parse_overrides(args.train)
+    overrides = _parse_sets(args.train, flag="--train")
     if args.tiny:
         args.budget, args.iterations, args.eval_episodes = 256, 2, 4
         overrides = {**TINY_TRAIN, **overrides}
@@ -114,8 +103,9 @@ def main() -> None:
         rows.append({"iteration": r["iteration"], "chosen": r["chosen"], "env_steps": r.get("env_steps"),
                      "lineage_env_steps": lineage_steps, **{k: (r.get("metrics") or {}).get(k) for k, _, _ in COLUMNS}})
         if args.protocol_episodes and r["chosen"] is not None:
-            policy = root / name / f"iter_{r['iteration']}" / f"cand_{r['chosen']}" / "policy.zip"
-            rows[-1]["protocol"] = protocol(policy, cfg["tier"], args, out / f"protocol_iter_{r['iteration']}.json")
+            version = f"iter_{r['iteration']}/cand_{r['chosen']}"
+            rows[-1]["protocol"] = protocol(root / name / version / "policy.zip", f"ppo:{name}/{version}", cfg["tier"],
+                                            args, out / f"protocol_iter_{r['iteration']}.json")
 
     # 2. the human reward with the same total budget, evaluated on the same episodes
     budget = max(1, total_steps if args.human_budget == "total" else lineage_steps)
@@ -134,7 +124,7 @@ def main() -> None:
         human = {"env_steps": status.get("env_steps"), "stop_reason": status.get("stop_reason"),
                  **{k: report["metrics"].get(k) for k, _, _ in COLUMNS}}
         if args.protocol_episodes:
-            human["protocol"] = protocol(hdir, cfg["tier"], args, out / "protocol_human.json")
+            human["protocol"] = protocol(hdir, "ppo:human", cfg["tier"], args, out / "protocol_human.json")
 
     result = {"schema": SCHEMA, "scenario": args.scenario, "designer": run["designer"], "start_reward": "goal_only",
               "budget_per_candidate": cfg["total_steps"], "iterations": cfg["iterations"],

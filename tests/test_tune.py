@@ -248,3 +248,24 @@ def test_run_lock(tmp_path):
     with tune_mod.RunLock(tmp_path):
         pass
     assert not (tmp_path / ".lock").exists()
+
+
+def test_tune_quality_benchmark_rechecks_every_version_on_the_protocol_seeds(tmp_path):
+    """benchmarks/tune_quality.py --tiny --protocol-episodes 2: every chosen version and the human run
+    are evaluated again on seeds 0-2 x 2 and reported in a second table."""
+    import subprocess
+
+    root = Path(__file__).resolve().parents[1]
+    out = tmp_path / "tq"
+    run = subprocess.run([sys.executable, str(root / "benchmarks" / "tune_quality.py"), "--tiny",
+                          "--protocol-episodes", "2", "--out", str(out)], capture_output=True, text=True, cwd=tmp_path)
+    assert run.returncode == 0, run.stderr[-2000:]
+    result = json.loads((out / "tune_quality.json").read_text())
+    assert len(result["per_iteration"]) == 2 and all("protocol" in r for r in result["per_iteration"])
+    assert "protocol" in result["human"] and result["human"]["stop_reason"]
+    for name, label in (("protocol_iter_1.json", "ppo:scripted_goal_only_complex_s0/iter_1/cand_0"),
+                        ("protocol_human.json", "ppo:human")):
+        report = json.loads((out / name).read_text())
+        assert report["controller"] == label and report["seeds"] == [0, 1, 2]
+        assert report["metrics"]["episodes"] == 6
+    assert "seeds 0, 1, 2 x 2 episodes" in (out / "tune_quality.md").read_text()
