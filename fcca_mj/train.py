@@ -27,6 +27,7 @@ from fcca_mj import REWARDS
 from fcca_mj.env import FCCAVecEnv
 from fcca_mj.evaluate import evaluate, policy_actor, write_json_atomic
 from fcca_mj.policy import CTDEPolicy
+from fcca_mj.run_lock import RunLock
 from fcca_mj.scenario import load_scenario
 from fcca_mj.task import RewardFailure
 
@@ -302,11 +303,16 @@ def train(cfg: TrainConfig, out: str | Path, resume: bool = False, progress: boo
         saved = json.loads((run / "config.json").read_text())
         saved["total_steps"] = max(saved["total_steps"], cfg.total_steps)
         cfg = make_config(**saved)
-    elif (run / "config.json").exists():
-        raise TrainError(f"run directory {run} already holds a run; use --resume or choose another --out")
     scenario = load_scenario(cfg.scenario)  # fails early on an unknown scenario
     reward_fn = load_reward_fn(cfg.reward)
     run.mkdir(parents=True, exist_ok=True)
+    with RunLock(run, TrainError):
+        if not resume and (run / "config.json").exists():  # checked under the lock: two starts cannot both pass
+            raise TrainError(f"run directory {run} already holds a run; use --resume or choose another --out")
+        return _train(cfg, run, scenario, reward_fn, resume, progress)
+
+
+def _train(cfg: TrainConfig, run: Path, scenario, reward_fn, resume: bool, progress: bool) -> dict:
     write_json_atomic(run / "config.json", cfg.model_dump())
     torch.set_num_threads(cfg.torch_threads)
 

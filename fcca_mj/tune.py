@@ -45,7 +45,6 @@ import multiprocessing
 import os
 import re
 import shutil
-import socket
 import time
 import traceback
 from concurrent.futures import ProcessPoolExecutor
@@ -57,6 +56,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 
 from fcca_mj import REWARDS, ROOT
 from fcca_mj.evaluate import policy_actor, write_json_atomic
+from fcca_mj.run_lock import RunLock
 from fcca_mj.train import TrainError, load_policy, make_config, train
 
 RUN_SCHEMA = "fcca-mj/tune-run/v1"
@@ -183,37 +183,6 @@ def move_aside(path: Path) -> Path:
         n += 1
     os.replace(path, dest)
     return dest
-
-
-class RunLock:
-    """`rewards/<run>/.lock` (pid@host) while a process works on the run: a second `tune` or `--resume` of
-    the same run is refused while the first is alive; a lock left by a killed process is taken over."""
-
-    def __init__(self, run_dir: Path):
-        self.path = run_dir / ".lock"
-        self.me = f"{os.getpid()}@{socket.gethostname()}"
-
-    def __enter__(self) -> "RunLock":
-        if self.path.exists():
-            pid, _, host = self.path.read_text().strip().partition("@")
-            if host == socket.gethostname() and pid.isdigit() and _alive(int(pid)):
-                raise TuneError(f"{self.path.parent} is in use by process {pid}; wait for it or stop it first")
-        write_text_atomic(self.path, self.me + "\n")
-        return self
-
-    def __exit__(self, *exc) -> None:
-        if self.path.exists() and self.path.read_text().strip() == self.me:
-            self.path.unlink()
-
-
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
 
 
 # --- 3. one candidate: train, evaluate, component statistics (runs in a worker process) ----------------------
@@ -638,7 +607,7 @@ def tune(cfg: TuneConfig, root: str | Path | None = None, resume: bool = False, 
         f"{cfg.candidates} candidates x {cfg.total_steps} steps; selection: "
         + " > ".join(n for n, _ in SELECTION_ORDER))
     log(HEADER)
-    with RunLock(run_dir), CandidateRunner(cfg) as runner:
+    with RunLock(run_dir, TuneError), CandidateRunner(cfg) as runner:
         for k in range(cfg.iterations):
             idir = iter_dir(run_dir, k)
             if (idir / "iteration.json").exists():  # complete: skip

@@ -1,6 +1,7 @@
 """Training: learns something measurable on `open`, fails cleanly, resumes after a kill."""
 
 import json
+import os
 import signal
 import subprocess
 import sys
@@ -94,6 +95,19 @@ def test_cli_errors_exit_nonzero(tmp_path):
     assert not (tmp_path / "x").exists()
 
 
+def test_a_run_directory_in_use_is_refused(tmp_path):
+    """A second `train` on a directory that a live process works on (a start or a --resume) is a clear
+    error that names the process, and it writes nothing there."""
+    from fcca_mj.run_lock import RunLock
+
+    run = tmp_path / "run"
+    run.mkdir()
+    with RunLock(run):  # held by this (live) test process
+        r = _cli("train", "--reward", str(REWARDS / "goal_only"), "--scenario", "open", "--out", str(run))
+        assert r.returncode == 2 and f"in use by process {os.getpid()}" in r.stderr and "Traceback" not in r.stderr
+    assert sorted(p.name for p in run.iterdir()) == []
+
+
 @pytest.mark.slow
 def test_killed_run_resumes_from_its_checkpoint(tmp_path):
     out = tmp_path / "run"
@@ -112,8 +126,10 @@ def test_killed_run_resumes_from_its_checkpoint(tmp_path):
     done_before = json.loads(state.read_text())["env_steps"]
     assert 4000 <= done_before < 12000
     assert not (out / "eval.json").exists()
+    assert (out / ".lock").read_text().startswith(f"{proc.pid}@")  # left by the killed process ...
     r = _cli("train", *args[1:], "--resume")
     assert r.returncode == 0, r.stderr[-2000:]
+    assert not (out / ".lock").exists()  # ... taken over by the resume and released at its end
     status = json.loads((out / "status.json").read_text())
     assert status["state"] == "finished" and status["env_steps"] >= 12000
     log = (out / "train_log.csv").read_text().splitlines()

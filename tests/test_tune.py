@@ -237,15 +237,17 @@ def test_ray_backend(monkeypatch):
 
 
 def test_run_lock(tmp_path):
-    with tune_mod.RunLock(tmp_path):
+    from fcca_mj.run_lock import RunLock
+
+    with RunLock(tmp_path, TuneError):
         assert (tmp_path / ".lock").exists()
         with pytest.raises(TuneError, match="in use"):
-            tune_mod.RunLock(tmp_path).__enter__()
+            RunLock(tmp_path, TuneError).__enter__()
     assert not (tmp_path / ".lock").exists()
     import socket
 
     (tmp_path / ".lock").write_text(f"999999999@{socket.gethostname()}\n")  # left by a killed process
-    with tune_mod.RunLock(tmp_path):
+    with RunLock(tmp_path, TuneError):
         pass
     assert not (tmp_path / ".lock").exists()
 
