@@ -65,6 +65,8 @@ def main() -> None:
     ap.add_argument("--workers", type=int, default=None)
     ap.add_argument("--start-policy", default=None, help="warm start of iteration 0 and of the human run "
                     "(e.g. an `fcca-mj imitate` clone); default: both from scratch")
+    ap.add_argument("--warm-start-min-success", type=float, default=0.0, metavar="S",
+                    help="warm-start only from versions with success >= S (tune's option; default 0: always)")
     ap.add_argument("--human-budget", choices=["total", "lineage"], default="total")
     ap.add_argument("--protocol-episodes", type=int, default=0, metavar="N",
                     help="also evaluate every chosen version and the human run on seeds 0-2 x N episodes")
@@ -90,7 +92,8 @@ def main() -> None:
                                total_steps=args.budget, init_iterations=0, scenario=args.scenario,
                                start_reward=str(REWARDS / "goal_only"), seed=args.seed,
                                eval_episodes=args.eval_episodes, workers=args.workers, runs_root=str(runs.resolve()),
-                               train_overrides=overrides, start_policy=args.start_policy)
+                               train_overrides=overrides, start_policy=args.start_policy,
+                               warm_start_min_success=args.warm_start_min_success)
         tune(cfg, root=root)
     run, records = load_run(root / name)
     cfg = run["config"]
@@ -129,7 +132,8 @@ def main() -> None:
     result = {"schema": SCHEMA, "scenario": args.scenario, "designer": run["designer"], "start_reward": "goal_only",
               "budget_per_candidate": cfg["total_steps"], "iterations": cfg["iterations"],
               "candidates": cfg["candidates"], "eval_episodes": cfg["eval_episodes"], "eval_seed": cfg["seed"],
-              "train_overrides": cfg["train_overrides"], "start_policy": start, "tuning_total_env_steps": total_steps,
+              "train_overrides": cfg["train_overrides"], "start_policy": start,
+              "warm_start_min_success": cfg.get("warm_start_min_success", 0.0), "tuning_total_env_steps": total_steps,
               "human_budget": args.human_budget, "human_total_steps": budget, "per_iteration": rows,
               "human": human, "human_status": status.get("state"), "run_dir": str(root / name),
               "wall_time_s": round(time.perf_counter() - t0, 1), "git_revision": git_revision(), "tiny": args.tiny}
@@ -142,6 +146,9 @@ def main() -> None:
              f"{lineage_steps} along the chosen chain)"
              + (f" and ran {human['env_steps']} (stop: {human['stop_reason']})." if human else ".")
              + (f" Iteration 0 and the human run start from the policy {start}, not from scratch." if start else "")
+             + (f" An iteration warm-starts from the last chosen version only if its success reached "
+                f"{cfg['warm_start_min_success']}, else it trains from "
+                + ("the start policy." if start else "scratch.") if cfg.get("warm_start_min_success") else "")
              + (" **Tiny smoke run: the numbers mean nothing.**"
                                                             if args.tiny else ""), "",
              "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]

@@ -171,7 +171,7 @@ def cmd_scenario_show(args) -> int:
 # -- tune / report ------------------------------------------------------------------------------------
 TUNE_OPTIONS = ("run", "designer", "model", "base_url", "replay_from", "max_attempts", "iterations", "candidates",
                 "total_steps", "eta", "init_iterations", "init_scenario", "scenario", "start_reward", "start_policy",
-                "tier", "seed", "eval_episodes", "backend", "workers", "runs_root")
+                "warm_start_min_success", "tier", "seed", "eval_episodes", "backend", "workers", "runs_root")
 
 
 def _train_overrides(items: list[str] | None) -> dict | None:
@@ -373,6 +373,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--start-reward", default=None, help="reward dir/file used as iteration 0 (e.g. rewards/goal_only)")
     p.add_argument("--start-policy", default=None,
                    help="policy iteration 0 trains from (e.g. an `fcca-mj imitate` clone; default: from scratch)")
+    p.add_argument("--warm-start-min-success", type=float, default=None, metavar="S",
+                   help="warm-start from the last chosen version only if its success >= S, else from "
+                        "--start-policy or scratch (default 0: always, as Algorithm 2)")
     p.add_argument("--tier", default=None, choices=["planar", "wheeled"])
     p.add_argument("--seed", type=int, default=None)
     p.add_argument("--eval-episodes", type=int, default=None, help="evaluation episodes per candidate (default 20)")

@@ -93,6 +93,9 @@ class TuneConfig(BaseModel):
     start_reward: str | None = Field(None, description="reward dir/file used as iteration 0 instead of a design")
     start_policy: str | None = Field(None, description="policy (run dir or policy.zip) iteration 0 trains from, "
                                       "e.g. an `fcca-mj imitate` clone; later iterations start from the last chosen one")
+    warm_start_min_success: float = Field(
+        0.0, ge=0, le=1, description="an iteration warm-starts from the last chosen version only if its "
+        "success_rate reached this, else it trains from start_policy (or from scratch); 0: always (Algorithm 2)")
     tier: Literal["planar", "wheeled"] = "planar"
     seed: int = Field(0, description="training seed of iteration k is seed + k; evaluation seed is seed")
     eval_episodes: int = Field(20, gt=0)
@@ -623,12 +626,20 @@ def tune(cfg: TuneConfig, root: str | Path | None = None, resume: bool = False, 
                                               f"success >= eta {cfg.eta}") + f"; Algorithm 2 on {cfg.scenario}")
             scenario = scenarios[scenario_name]
             base = next((r for r in reversed(records) if r["chosen"] is not None), None)
-            init_from = (str(cand_dir(run_dir, base["iteration"], base["chosen"]) / "policy.zip") if base
+            # a version that never succeeds has no skill to pass on, and its action head may sit saturated
+            # past the clip, where PPO hardly moves it (docs/results.md): such a version is not warm-started from
+            base_success = (base["metrics"].get("success_rate") or 0.0) if base else 0.0
+            warm = base is not None and base_success >= cfg.warm_start_min_success
+            if base is not None and not warm:
+                log(f"  iter {k}: iter_{base['iteration']}/cand_{base['chosen']} has success "
+                    f"{base_success:.2f} < warm_start_min_success {cfg.warm_start_min_success}: "
+                    + (f"training from {cfg.start_policy}" if cfg.start_policy else "training from scratch"))
+            init_from = (str(cand_dir(run_dir, base["iteration"], base["chosen"]) / "policy.zip") if warm
                          else cfg.start_policy)
             # across scenarios `init_from` copies the actor and re-initializes the critic's input layer
             # (train.warm_start); each training dir's warm_start.json names the layers left fresh
             transfer = ({"from": init_from, "from_scenario": base["scenario"], "to_scenario": scenario_name}
-                        if base is not None and base["scenario"] != scenario_name else None)
+                        if warm and base["scenario"] != scenario_name else None)
             n_cand = 1 if (k == 0 and cfg.start_reward) else cfg.candidates
             train_kwargs = {"final_eval_episodes": cfg.eval_episodes, **cfg.train_overrides,
                             "scenario": scenario_name, "tier": cfg.tier, "total_steps": cfg.total_steps,

@@ -219,6 +219,30 @@ def test_start_policy_warm_starts_the_first_iteration(tmp_path, tiny_policy):
     assert warm["from"] == str(tiny_policy.resolve() / "policy.zip") and warm["fresh"] == []
 
 
+@pytest.mark.slow
+def test_a_version_that_never_succeeds_is_not_warm_started_from(tmp_path, monkeypatch):
+    """warm_start_min_success: below it the next iteration trains from scratch; the default (0) always
+    warm-starts from the last chosen version, as Algorithm 2."""
+    real_train, init_from = tune_mod.train, {}
+
+    def spy(tc, out, resume=False, progress=True):
+        init_from[(Path(out).parent.parent.name, Path(out).parent.name)] = tc.init_from
+        return real_train(tc, out, resume=resume, progress=progress)
+
+    monkeypatch.setattr(tune_mod, "train", spy)
+    logs: list[str] = []
+    tune(tiny_config(tmp_path, run="strict", candidates=1, warm_start_min_success=1.0), root=tmp_path / "rewards",
+         log=logs.append)
+    first = json.loads((tmp_path / "rewards/strict/iter_0/iteration.json").read_text())
+    assert first["metrics"]["success_rate"] < 1.0  # a 128-step policy
+    assert init_from[("strict", "iter_1")] is None
+    assert any("< warm_start_min_success 1.0: training from scratch" in line for line in logs)
+    tune(tiny_config(tmp_path, run="always", candidates=1), root=tmp_path / "rewards", log=logs.append)
+    assert init_from[("always", "iter_1")] == str(tmp_path / "rewards/always/iter_0/cand_0/policy.zip")
+    with pytest.raises(TuneError, match="warm_start_min_success"):
+        tiny_config(tmp_path, warm_start_min_success=1.5)
+
+
 def test_ray_backend(monkeypatch):
     monkeypatch.setitem(sys.modules, "ray", None)  # not installed: a clear error
     with pytest.raises(TuneError, match=r"fcca-mj\[ray\]"):
