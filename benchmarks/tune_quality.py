@@ -65,8 +65,9 @@ def main() -> None:
     ap.add_argument("--workers", type=int, default=None)
     ap.add_argument("--start-policy", default=None, help="warm start of iteration 0 and of the human run "
                     "(e.g. an `fcca-mj imitate` clone); default: both from scratch")
-    ap.add_argument("--warm-start-min-success", type=float, default=0.0, metavar="S",
-                    help="warm-start only from versions with success >= S (tune's option; default 0: always)")
+    ap.add_argument("--warm-start-min-success", type=float, default=None, metavar="S",
+                    help="warm-start only from versions with success >= S (tune's option and default, 0.05; "
+                         "0: always)")
     ap.add_argument("--human-budget", choices=["total", "lineage"], default="total")
     ap.add_argument("--protocol-episodes", type=int, default=0, metavar="N",
                     help="also evaluate every chosen version and the human run on seeds 0-2 x N episodes")
@@ -93,7 +94,8 @@ def main() -> None:
                                start_reward=str(REWARDS / "goal_only"), seed=args.seed,
                                eval_episodes=args.eval_episodes, workers=args.workers, runs_root=str(runs.resolve()),
                                train_overrides=overrides, start_policy=args.start_policy,
-                               warm_start_min_success=args.warm_start_min_success)
+                               **({} if args.warm_start_min_success is None
+                                  else {"warm_start_min_success": args.warm_start_min_success}))
         tune(cfg, root=root)
     run, records = load_run(root / name)
     cfg = run["config"]
@@ -148,7 +150,8 @@ def main() -> None:
              + (f" Iteration 0 and the human run start from the policy {start}, not from scratch." if start else "")
              + (f" An iteration warm-starts from the last chosen version only if its success reached "
                 f"{cfg['warm_start_min_success']}, else it trains from "
-                + ("the start policy." if start else "scratch.") if cfg.get("warm_start_min_success") else "")
+                + ("the start policy." if start else "scratch.") if cfg.get("warm_start_min_success")
+                else " Every iteration warm-starts from the last chosen version.")
              + (" **Tiny smoke run: the numbers mean nothing.**"
                                                             if args.tiny else ""), "",
              "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]

@@ -375,7 +375,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="policy iteration 0 trains from (e.g. an `fcca-mj imitate` clone; default: from scratch)")
     p.add_argument("--warm-start-min-success", type=float, default=None, metavar="S",
                    help="warm-start from the last chosen version only if its success >= S, else from "
-                        "--start-policy or scratch (default 0: always, as Algorithm 2)")
+                        "--start-policy or scratch (default 0.05; 0: always, as Algorithm 2 is written)")
     p.add_argument("--tier", default=None, choices=["planar", "wheeled"])
     p.add_argument("--seed", type=int, default=None)
     p.add_argument("--eval-episodes", type=int, default=None, help="evaluation episodes per candidate (default 20)")

@@ -94,8 +94,9 @@ class TuneConfig(BaseModel):
     start_policy: str | None = Field(None, description="policy (run dir or policy.zip) iteration 0 trains from, "
                                       "e.g. an `fcca-mj imitate` clone; later iterations start from the last chosen one")
     warm_start_min_success: float = Field(
-        0.0, ge=0, le=1, description="an iteration warm-starts from the last chosen version only if its "
-        "success_rate reached this, else it trains from start_policy (or from scratch); 0: always (Algorithm 2)")
+        0.05, ge=0, le=1, description="an iteration warm-starts from the last chosen version only if its "
+        "success_rate reached this (default: one success in 20 episodes), else it trains from start_policy "
+        "(or from scratch); 0: always, as Algorithm 2 is written")
     tier: Literal["planar", "wheeled"] = "planar"
     seed: int = Field(0, description="training seed of iteration k is seed + k; evaluation seed is seed")
     eval_episodes: int = Field(20, gt=0)
@@ -738,4 +739,5 @@ def resume_config(run_dir: str | Path, **overrides) -> TuneConfig:
         raise TuneError(f"--resume: run.json holds the config; {', '.join(bad)} cannot change on resume "
                         f"(only {', '.join(sorted(allowed))})")
     run, _ = load_run(run_dir)
-    return make_tune_config(**{**run["config"], **{k: v for k, v in overrides.items() if v is not None}})
+    stored = {"warm_start_min_success": 0.0, **run["config"]}  # runs older than the option always warm-started
+    return make_tune_config(**{**stored, **{k: v for k, v in overrides.items() if v is not None}})

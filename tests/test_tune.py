@@ -60,7 +60,7 @@ def test_cli_tune_and_report(tmp_path, capsys):
     root, runs = tmp_path / "rewards", tmp_path / "runs"
     argv = ["tune", "--designer", "scripted", "--run", "demo", "--iterations", "2", "--candidates", "2",
             "--total-steps", "128", "--init-iterations", "1", "--eval-episodes", "2", "--workers", "2",
-            "--root", str(root), "--runs-root", str(runs), *TINY_CLI]
+            "--root", str(root), "--runs-root", str(runs), "--warm-start-min-success", "0", *TINY_CLI]
     assert cli.main(argv) == 0
     out = capsys.readouterr().out
     assert "success" in out and "formation" in out and out.count(" init ") + out.count(" online ") >= 2
@@ -221,8 +221,8 @@ def test_start_policy_warm_starts_the_first_iteration(tmp_path, tiny_policy):
 
 @pytest.mark.slow
 def test_a_version_that_never_succeeds_is_not_warm_started_from(tmp_path, monkeypatch):
-    """warm_start_min_success: below it the next iteration trains from scratch; the default (0) always
-    warm-starts from the last chosen version, as Algorithm 2."""
+    """warm_start_min_success: below it the next iteration trains from scratch (the default 0.05: a
+    version without a success is not warm-started from); 0 always warm-starts, as Algorithm 2 is written."""
     real_train, init_from = tune_mod.train, {}
 
     def spy(tc, out, resume=False, progress=True):
@@ -237,7 +237,12 @@ def test_a_version_that_never_succeeds_is_not_warm_started_from(tmp_path, monkey
     assert first["metrics"]["success_rate"] < 1.0  # a 128-step policy
     assert init_from[("strict", "iter_1")] is None
     assert any("< warm_start_min_success 1.0: training from scratch" in line for line in logs)
-    tune(tiny_config(tmp_path, run="always", candidates=1), root=tmp_path / "rewards", log=logs.append)
+    assert make_tune_config(run="d").warm_start_min_success == 0.05
+    from fcca_mj import REWARDS
+
+    assert resume_config(REWARDS / "scripted_demo").warm_start_min_success == 0.0  # older runs: as they ran
+    tune(tiny_config(tmp_path, run="always", candidates=1, warm_start_min_success=0.0), root=tmp_path / "rewards",
+         log=logs.append)
     assert init_from[("always", "iter_1")] == str(tmp_path / "rewards/always/iter_0/cand_0/policy.zip")
     with pytest.raises(TuneError, match="warm_start_min_success"):
         tiny_config(tmp_path, warm_start_min_success=1.5)
