@@ -32,7 +32,7 @@ from fcca_mj.evaluate import evaluate, policy_actor, write_json_atomic
 from fcca_mj.metrics import git_revision
 from fcca_mj.scenario import load_scenario
 from fcca_mj.train import load_policy, make_config, train
-from fcca_mj.tune import load_run, make_tune_config, read_json, resume_config, tune
+from fcca_mj.tune import TuneConfig, load_run, make_tune_config, read_json, resume_config, tune
 
 SCHEMA = "fcca-mj/bench/tune-quality/v1"
 TINY_TRAIN = {"n_envs": 4, "n_steps": 32, "batch_size": 64, "n_epochs": 2, "eval_every": 128, "eval_episodes": 2,
@@ -65,9 +65,9 @@ def main() -> None:
     ap.add_argument("--workers", type=int, default=None)
     ap.add_argument("--start-policy", default=None, help="warm start of iteration 0 and of the human run "
                     "(e.g. an `fcca-mj imitate` clone); default: both from scratch")
-    ap.add_argument("--warm-start-min-success", type=float, default=None, metavar="S",
-                    help="warm-start only from versions with success >= S (tune's option and default, 0.05; "
-                         "0: always)")
+    ap.add_argument("--warm-start-min-success", type=float, metavar="S",
+                    default=TuneConfig.model_fields["warm_start_min_success"].default,
+                    help="warm-start only from versions with success >= S (tune's option; default %(default)s; 0: always)")
     ap.add_argument("--human-budget", choices=["total", "lineage"], default="total")
     ap.add_argument("--protocol-episodes", type=int, default=0, metavar="N",
                     help="also evaluate every chosen version and the human run on seeds 0-2 x N episodes")
@@ -94,8 +94,7 @@ def main() -> None:
                                start_reward=str(REWARDS / "goal_only"), seed=args.seed,
                                eval_episodes=args.eval_episodes, workers=args.workers, runs_root=str(runs.resolve()),
                                train_overrides=overrides, start_policy=args.start_policy,
-                               **({} if args.warm_start_min_success is None
-                                  else {"warm_start_min_success": args.warm_start_min_success}))
+                               warm_start_min_success=args.warm_start_min_success)
         tune(cfg, root=root)
     run, records = load_run(root / name)
     cfg = run["config"]

@@ -23,7 +23,9 @@ class RunLock:
             if host == socket.gethostname() and pid.isdigit() and _alive(int(pid)):
                 raise self.error(f"{self.path.parent} is in use by process {pid}; wait for it or stop it first "
                                  f"(if no such process runs, delete {self.path})")
-        tmp = self.path.with_name(f".lock.{os.getpid()}.tmp")  # a rename: a reader never sees half a pid
+        # a rename, so a reader never sees half a pid; the temporary name is per process (unlike
+        # tune.write_text_atomic's), so two processes starting at once never write the same file
+        tmp = self.path.with_name(f".lock.{os.getpid()}.tmp")
         tmp.write_text(self.me + "\n")
         os.replace(tmp, self.path)
         return self
