@@ -61,6 +61,8 @@ def main() -> None:
     ap.add_argument("--candidates", type=int, default=1)
     ap.add_argument("--eval-episodes", type=int, default=20)
     ap.add_argument("--scenario", default="complex")
+    ap.add_argument("--train-scenario", default=None, help="train the iterations and the human run on this scenario "
+                    "(tune's option; default: --scenario); evaluation always uses --scenario")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--workers", type=int, default=None)
     ap.add_argument("--start-policy", default=None, help="warm start of iteration 0 and of the human run "
@@ -81,7 +83,8 @@ def main() -> None:
         overrides = {**TINY_TRAIN, **overrides}
     out = Path(args.out)
     root, runs = out / "rewards", out / "runs"
-    name = f"scripted_goal_only_{args.scenario}_s{args.seed}" + ("_from_policy" if args.start_policy else "")
+    trained_on = f"_train_{Path(args.train_scenario).stem}" if args.train_scenario else ""
+    name = f"scripted_goal_only_{args.scenario}_s{args.seed}{trained_on}" + ("_from_policy" if args.start_policy else "")
     t0 = time.perf_counter()
 
     # 1. the tuning run (resumed if this --out already holds it)
@@ -94,7 +97,8 @@ def main() -> None:
                                start_reward=str(REWARDS / "goal_only"), seed=args.seed,
                                eval_episodes=args.eval_episodes, workers=args.workers, runs_root=str(runs.resolve()),
                                train_overrides=overrides, start_policy=args.start_policy,
-                               warm_start_min_success=args.warm_start_min_success)
+                               warm_start_min_success=args.warm_start_min_success,
+                               train_scenario=args.train_scenario)
         tune(cfg, root=root)
     run, records = load_run(root / name)
     cfg = run["config"]
@@ -114,10 +118,11 @@ def main() -> None:
     # 2. the human reward with the same total budget, evaluated on the same episodes
     budget = max(1, total_steps if args.human_budget == "total" else lineage_steps)
     start = cfg.get("start_policy")
-    hdir = runs / (f"human_{args.scenario}_s{args.seed}_{budget}" + ("_from_policy" if start else ""))
+    train_scenario = cfg.get("train_scenario") or args.scenario
+    hdir = runs / (f"human_{args.scenario}_s{args.seed}_{budget}{trained_on}" + ("_from_policy" if start else ""))
     status = read_json(hdir / "status.json") if (hdir / "status.json").exists() else {}
     if status.get("state") != "finished":
-        tc = make_config(**{**cfg["train_overrides"], "reward": str(REWARDS / "human"), "scenario": args.scenario,
+        tc = make_config(**{**cfg["train_overrides"], "reward": str(REWARDS / "human"), "scenario": train_scenario,
                             "total_steps": budget, "seed": args.seed, "init_from": start})
         status = train(tc, hdir, resume=(hdir / "checkpoints" / "policy.zip").exists(), progress=False)
     human = None
@@ -133,7 +138,7 @@ def main() -> None:
     result = {"schema": SCHEMA, "scenario": args.scenario, "designer": run["designer"], "start_reward": "goal_only",
               "budget_per_candidate": cfg["total_steps"], "iterations": cfg["iterations"],
               "candidates": cfg["candidates"], "eval_episodes": cfg["eval_episodes"], "eval_seed": cfg["seed"],
-              "train_overrides": cfg["train_overrides"], "start_policy": start,
+              "train_overrides": cfg["train_overrides"], "train_scenario": train_scenario, "start_policy": start,
               "warm_start_min_success": cfg.get("warm_start_min_success", 0.0), "tuning_total_env_steps": total_steps,
               "human_budget": args.human_budget, "human_total_steps": budget, "per_iteration": rows,
               "human": human, "human_status": status.get("state"), "run_dir": str(root / name),
@@ -146,6 +151,8 @@ def main() -> None:
              f"{budget} steps ({args.human_budget} budget of the tuning run: {total_steps} steps in all, "
              f"{lineage_steps} along the chosen chain)"
              + (f" and ran {human['env_steps']} (stop: {human['stop_reason']})." if human else ".")
+             + (f" The iterations and the human run train on `{Path(train_scenario).name}`, every evaluation is on "
+                f"`{args.scenario}`." if train_scenario != args.scenario else "")
              + (f" Iteration 0 and the human run start from the policy {start}, not from scratch." if start else "")
              + (f" An iteration warm-starts from the last chosen version only if its success reached "
                 f"{cfg['warm_start_min_success']}, else it trains from "

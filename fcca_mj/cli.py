@@ -170,7 +170,7 @@ def cmd_scenario_show(args) -> int:
 
 # -- tune / report ------------------------------------------------------------------------------------
 TUNE_OPTIONS = ("run", "designer", "model", "base_url", "replay_from", "max_attempts", "iterations", "candidates",
-                "total_steps", "eta", "init_iterations", "init_scenario", "scenario", "start_reward", "start_policy",
+                "total_steps", "eta", "init_iterations", "init_scenario", "scenario", "train_scenario", "start_reward", "start_policy",
                 "warm_start_min_success", "tier", "seed", "eval_episodes", "backend", "workers", "runs_root")
 
 
@@ -370,6 +370,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--init-iterations", type=int, default=None, help="at most this many Algorithm 1 iterations")
     p.add_argument("--init-scenario", default=None, help="Algorithm 1 scenario (default simple)")
     p.add_argument("--scenario", default=None, help="Algorithm 2 scenario (default complex)")
+    p.add_argument("--train-scenario", default=None,
+                   help="Algorithm 2 trains on this scenario, evaluates on --scenario (default: --scenario)")
     p.add_argument("--start-reward", default=None, help="reward dir/file used as iteration 0 (e.g. rewards/goal_only)")
     p.add_argument("--start-policy", default=None,
                    help="policy iteration 0 trains from (e.g. an `fcca-mj imitate` clone; default: from scratch)")

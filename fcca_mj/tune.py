@@ -90,6 +90,9 @@ class TuneConfig(BaseModel):
     init_iterations: int = Field(3, ge=0, description="at most this many Algorithm 1 iterations")
     init_scenario: str = "simple"
     scenario: str = "complex"
+    train_scenario: str | None = Field(
+        None, description="scenario the Algorithm 2 iterations train on (default: scenario); evaluation, selection "
+        "and the metrics fed back always use scenario, e.g. train among more obstacles than the task has")
     start_reward: str | None = Field(None, description="reward dir/file used as iteration 0 instead of a design")
     start_policy: str | None = Field(None, description="policy (run dir or policy.zip) iteration 0 trains from, "
                                       "e.g. an `fcca-mj imitate` clone; later iterations start from the last chosen one")
@@ -572,7 +575,7 @@ def tune(cfg: TuneConfig, root: str | Path | None = None, resume: bool = False, 
     if resume and not (run_dir / "run.json").exists():
         raise TuneError(f"--resume: {run_dir}/run.json does not exist; start a new run instead")
     # everything that can fail on input fails here, before any training
-    scenarios = {name: load_scenario(name) for name in {cfg.init_scenario, cfg.scenario}}
+    scenarios = {name: load_scenario(name) for name in {cfg.init_scenario, cfg.scenario, cfg.train_scenario} if name}
     if cfg.backend == "ray":
         require_ray()
     if cfg.start_reward:
@@ -596,7 +599,7 @@ def tune(cfg: TuneConfig, root: str | Path | None = None, resume: bool = False, 
         created = time.strftime("%Y-%m-%dT%H:%M:%S")
     # paths are stored absolute so that `--resume` works from any directory
     absolute = {"runs_root": str(runs_root(cfg).resolve())}
-    for key in ("start_reward", "start_policy", "replay_from"):
+    for key in ("start_reward", "start_policy", "replay_from", "train_scenario"):
         value = getattr(cfg, key)
         if value and Path(value).exists():
             absolute[key] = str(Path(value).resolve())
@@ -626,6 +629,7 @@ def tune(cfg: TuneConfig, root: str | Path | None = None, resume: bool = False, 
                                               if reached else f"{cfg.init_iterations} iteration(s) used without "
                                               f"success >= eta {cfg.eta}") + f"; Algorithm 2 on {cfg.scenario}")
             scenario = scenarios[scenario_name]
+            train_scenario = cfg.train_scenario if phase == "online" and cfg.train_scenario else scenario_name
             base = next((r for r in reversed(records) if r["chosen"] is not None), None)
             # a version that never succeeds has no skill to pass on, and its action head may sit saturated
             # past the clip, where PPO hardly moves it (docs/results.md): such a version is not warm-started from
@@ -639,11 +643,12 @@ def tune(cfg: TuneConfig, root: str | Path | None = None, resume: bool = False, 
                          else cfg.start_policy)
             # across scenarios `init_from` copies the actor and re-initializes the critic's input layer
             # (train.warm_start); each training dir's warm_start.json names the layers left fresh
-            transfer = ({"from": init_from, "from_scenario": base["scenario"], "to_scenario": scenario_name}
-                        if warm and base["scenario"] != scenario_name else None)
+            base_train = base.get("train_scenario", base["scenario"]) if base else None
+            transfer = ({"from": init_from, "from_scenario": base_train, "to_scenario": train_scenario}
+                        if warm and base_train != train_scenario else None)
             n_cand = 1 if (k == 0 and cfg.start_reward) else cfg.candidates
             train_kwargs = {"final_eval_episodes": cfg.eval_episodes, **cfg.train_overrides,
-                            "scenario": scenario_name, "tier": cfg.tier, "total_steps": cfg.total_steps,
+                            "scenario": train_scenario, "tier": cfg.tier, "total_steps": cfg.total_steps,
                             "seed": cfg.seed + k, "init_from": init_from}
             team_reward = make_config(**train_kwargs).team_reward
             jobs = []
@@ -682,6 +687,7 @@ def tune(cfg: TuneConfig, root: str | Path | None = None, resume: bool = False, 
             results = [read_json(cand_dir(run_dir, k, j) / "result.json") for j in range(n_cand)]
             chosen = choose(results)
             rec = {"schema": ITERATION_SCHEMA, "iteration": k, "phase": phase, "scenario": scenario_name,
+                   "train_scenario": train_scenario,
                    "chosen": chosen, "base": None if base is None else {"iteration": base["iteration"],
                                                                        "candidate": base["chosen"]},
                    "init_from": init_from, "transfer": transfer, "train_seed": cfg.seed + k, "eval_seed": cfg.seed,
