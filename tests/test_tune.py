@@ -248,6 +248,33 @@ def test_a_version_that_never_succeeds_is_not_warm_started_from(tmp_path, monkey
         tiny_config(tmp_path, warm_start_min_success=1.5)
 
 
+def test_train_scenario_trains_there_and_evaluates_on_the_task(tmp_path, monkeypatch):
+    """train_scenario: Algorithm 2 trains on it; Algorithm 1 keeps init_scenario; every evaluation (the
+    metrics that select and are fed back) runs on `scenario`."""
+    real_train, trained_on = tune_mod.train, {}
+
+    def spy(tc, out, resume=False, progress=True):
+        trained_on[Path(out).parent.name] = tc.scenario
+        return real_train(tc, out, resume=resume, progress=progress)
+
+    monkeypatch.setattr(tune_mod, "train", spy)
+    crowded = tmp_path / "crowded.toml"
+    crowded.write_text('base = "complex"\nn_obstacles = 9\n')
+    cfg = tiny_config(tmp_path, run="crowd", candidates=1, scenario="open", train_scenario=str(crowded))
+    run = tune(cfg, root=tmp_path / "rewards", log=lambda *_: None)
+    assert run["config"]["train_scenario"] == str(crowded.resolve())  # stored absolute for --resume
+    assert trained_on == {"iter_0": "simple", "iter_1": str(crowded.resolve())}
+    rec = json.loads((tmp_path / "rewards/crowd/iter_1/iteration.json").read_text())
+    assert (rec["phase"], rec["scenario"], rec["train_scenario"]) == ("online", "open", str(crowded.resolve()))
+    evaluated = json.loads((tmp_path / "rewards/crowd/iter_1/cand_0/eval.json").read_text())
+    assert evaluated["scenario"] == "open"
+    from fcca_mj.scenario import ScenarioError
+
+    with pytest.raises(ScenarioError, match="unknown scenario 'moon'"):
+        tune(tiny_config(tmp_path, run="bad", train_scenario="moon"), root=tmp_path / "rewards")
+    assert not (tmp_path / "rewards/bad").exists()  # refused before anything was written
+
+
 def test_ray_backend(monkeypatch):
     monkeypatch.setitem(sys.modules, "ray", None)  # not installed: a clear error
     with pytest.raises(TuneError, match=r"fcca-mj\[ray\]"):
