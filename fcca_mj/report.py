@@ -91,7 +91,9 @@ def markdown(run_dir: Path, run: dict, records: list[dict], baseline: str | Path
              f"state: {run['state']}; {len(records)}/{cfg['iterations']} iterations; {cfg['candidates']} "
              f"candidate(s) x {cfg['total_steps']} environment steps per iteration; Algorithm 1 on "
              f"`{cfg['init_scenario']}` for at most {cfg['init_iterations']} iteration(s) (until success >= "
-             f"{cfg['eta']}), then Algorithm 2 on `{cfg['scenario']}`. Each version is evaluated on the same "
+             f"{cfg['eta']}), then Algorithm 2 on `{cfg['scenario']}`"
+             + (f" (trained on `{Path(cfg['train_scenario']).name}`)" if cfg.get("train_scenario") else "")
+             + ". Each version is evaluated on the same "
              f"{cfg['eval_episodes']} episodes (evaluation seed {cfg['seed']}), tier `{cfg['tier']}`.", "",
              "Chosen per iteration by " + ", then ".join(f"{n} ({b})" for n, b in SELECTION_ORDER)
              + " — never by reward magnitude.", "",

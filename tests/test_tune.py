@@ -14,7 +14,7 @@ import fcca_mj.tune as tune_mod
 from fake_llm_server import FakeLLMServer, reply
 from fcca_mj import cli
 from fcca_mj.metrics import validate_report
-from fcca_mj.tune import TuneError, choose, make_tune_config, resume_config, selection_key, tune
+from fcca_mj.tune import TuneError, choose, load_run, make_tune_config, resume_config, selection_key, tune
 
 # tiny PPO: a few hundred env steps per candidate, no periodic evaluation unless asked
 TINY = {"n_envs": 4, "n_steps": 32, "batch_size": 64, "n_epochs": 2, "eval_every": 10**6, "eval_episodes": 2,
@@ -268,6 +268,10 @@ def test_train_scenario_trains_there_and_evaluates_on_the_task(tmp_path, monkeyp
     assert (rec["phase"], rec["scenario"], rec["train_scenario"]) == ("online", "open", str(crowded.resolve()))
     evaluated = json.loads((tmp_path / "rewards/crowd/iter_1/cand_0/eval.json").read_text())
     assert evaluated["scenario"] == "open"
+    from fcca_mj.report import markdown
+
+    assert "then Algorithm 2 on `open` (trained on `crowded.toml`)" in markdown(tmp_path / "rewards/crowd",
+                                                                               *load_run(tmp_path / "rewards/crowd"))
     from fcca_mj.scenario import ScenarioError
 
     with pytest.raises(ScenarioError, match="unknown scenario 'moon'"):
