@@ -54,6 +54,32 @@ def protocol(policy, label: str, tier: str, args, out: Path) -> dict:
     return {k: report["metrics"].get(k) for k, _, _ in COLUMNS}
 
 
+def _reward_text(path: str) -> str:
+    p = Path(path)
+    return (p / "reward.py" if p.is_dir() else p).read_text(encoding="utf-8")
+
+
+def same_human_run(run: Path, tc) -> dict:
+    """The status of a finished human run that is the run this benchmark would train: the same config
+    but for the budget, and stopped by the plateau rule before this budget. The learning rate and clip
+    range are constants, so the budget only caps a run: one stopped early is the same under any larger
+    budget. Anything else exits with the reason."""
+    status = read_json(run / "status.json") if (run / "status.json").exists() else {}
+    if status.get("state") != "finished":
+        raise SystemExit(f"--human-run {run}: not a finished training run (status.json state {status.get('state')})")
+    saved, wanted = read_json(run / "config.json"), tc.model_dump()
+    differ = sorted(k for k in wanted if k not in ("total_steps", "reward") and saved.get(k) != wanted[k])
+    if _reward_text(saved["reward"]) != _reward_text(wanted["reward"]):
+        differ.append("reward")
+    if differ:
+        raise SystemExit(f"--human-run {run}: its config differs in {', '.join(differ)}; train the human run here")
+    stopped_early = status.get("stop_reason") == "plateau" and status["env_steps"] < wanted["total_steps"]
+    if saved["total_steps"] != wanted["total_steps"] and not stopped_early:
+        raise SystemExit(f"--human-run {run}: budget {saved['total_steps']} and not stopped by the plateau rule "
+                         f"before this run's {wanted['total_steps']} steps; train the human run here")
+    return status
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--budget", type=int, default=200_000, help="environment steps per candidate")
@@ -71,6 +97,9 @@ def main() -> None:
                     default=TuneConfig.model_fields["warm_start_min_success"].default,
                     help="warm-start only from versions with success >= S (tune's option; default %(default)s; 0: always)")
     ap.add_argument("--human-budget", choices=["total", "lineage"], default="total")
+    ap.add_argument("--human-run", default=None, metavar="DIR",
+                    help="a finished human run to use instead of training one: the same config but for the budget, "
+                         "and stopped by the plateau rule before this budget (e.g. trained in parallel with the loop)")
     ap.add_argument("--protocol-episodes", type=int, default=0, metavar="N",
                     help="also evaluate every chosen version and the human run on seeds 0-2 x N episodes")
     ap.add_argument("--train", action="append", default=[], metavar="KEY=VALUE", help="TrainConfig override")
@@ -119,12 +148,15 @@ def main() -> None:
     budget = max(1, total_steps if args.human_budget == "total" else lineage_steps)
     start = cfg.get("start_policy")
     train_scenario = cfg.get("train_scenario") or args.scenario
-    hdir = runs / (f"human_{args.scenario}_s{args.seed}_{budget}{trained_on}" + ("_from_policy" if start else ""))
-    status = read_json(hdir / "status.json") if (hdir / "status.json").exists() else {}
-    if status.get("state") != "finished":
-        tc = make_config(**{**cfg["train_overrides"], "reward": str(REWARDS / "human"), "scenario": train_scenario,
-                            "total_steps": budget, "seed": args.seed, "init_from": start})
-        status = train(tc, hdir, resume=(hdir / "checkpoints" / "policy.zip").exists(), progress=False)
+    tc = make_config(**{**cfg["train_overrides"], "reward": str(REWARDS / "human"), "scenario": train_scenario,
+                        "total_steps": budget, "seed": args.seed, "init_from": start})
+    if args.human_run:
+        hdir, status = Path(args.human_run), same_human_run(Path(args.human_run), tc)
+    else:
+        hdir = runs / (f"human_{args.scenario}_s{args.seed}_{budget}{trained_on}" + ("_from_policy" if start else ""))
+        status = read_json(hdir / "status.json") if (hdir / "status.json").exists() else {}
+        if status.get("state") != "finished":
+            status = train(tc, hdir, resume=(hdir / "checkpoints" / "policy.zip").exists(), progress=False)
     human = None
     if status.get("state") == "finished":
         report = evaluate(load_scenario(args.scenario), cfg["tier"], policy_actor(load_policy(hdir)), "ppo:human",
@@ -141,7 +173,7 @@ def main() -> None:
               "train_overrides": cfg["train_overrides"], "train_scenario": train_scenario, "start_policy": start,
               "warm_start_min_success": cfg.get("warm_start_min_success", 0.0), "tuning_total_env_steps": total_steps,
               "human_budget": args.human_budget, "human_total_steps": budget, "per_iteration": rows,
-              "human": human, "human_status": status.get("state"), "run_dir": str(root / name),
+              "human": human, "human_status": status.get("state"), "human_run_dir": str(hdir), "run_dir": str(root / name),
               "wall_time_s": round(time.perf_counter() - t0, 1), "git_revision": git_revision(), "tiny": args.tiny}
     write_json_atomic(out / "tune_quality.json", result)
     head = ["version", "env steps", *(t for _, t, _ in COLUMNS)]
@@ -151,6 +183,8 @@ def main() -> None:
              f"{budget} steps ({args.human_budget} budget of the tuning run: {total_steps} steps in all, "
              f"{lineage_steps} along the chosen chain)"
              + (f" and ran {human['env_steps']} (stop: {human['stop_reason']})." if human else ".")
+             + (f" The human run is `{hdir}` (`--human-run`; its budget {read_json(hdir / 'config.json')['total_steps']},"
+                " stopped by the plateau rule before either budget)." if args.human_run else "")
              + (f" The iterations and the human run train on `{Path(train_scenario).name}`, every evaluation is on "
                 f"`{args.scenario}`." if train_scenario != args.scenario else "")
              + (f" Iteration 0 and the human run start from the policy {start}, not from scratch." if start else "")

@@ -331,3 +331,33 @@ def test_tune_quality_benchmark_rechecks_every_version_on_the_protocol_seeds(tmp
         assert report["controller"] == label and report["seeds"] == [0, 1, 2]
         assert report["metrics"]["episodes"] == 6
     assert "seeds 0, 1, 2 x 2 episodes" in (out / "tune_quality.md").read_text()
+
+
+def test_tune_quality_reuses_only_a_human_run_the_budget_never_bound(tmp_path, monkeypatch):
+    """--human-run: a finished run with the benchmark's config but for the budget counts only if the
+    plateau rule stopped it before this budget (the budget then never acted on it)."""
+    import importlib
+
+    from fcca_mj import REWARDS
+    from fcca_mj.train import make_config
+
+    monkeypatch.syspath_prepend(str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    same_human_run = importlib.import_module("tune_quality").same_human_run
+    config = lambda **kw: make_config(**{"reward": str(REWARDS / "human"), "scenario": "complex", "seed": 0,  # noqa: E731
+                                         **TINY, **kw})
+    run = tmp_path / "human"
+    run.mkdir()
+    (run / "config.json").write_text(json.dumps(config(total_steps=1000).model_dump()))
+    (run / "status.json").write_text(json.dumps({"state": "finished", "env_steps": 600, "stop_reason": "plateau"}))
+    assert same_human_run(run, config(total_steps=2000))["env_steps"] == 600
+    with pytest.raises(SystemExit, match="not stopped by the plateau rule before this run's 500 steps"):
+        same_human_run(run, config(total_steps=500))
+    with pytest.raises(SystemExit, match="config differs in seed"):
+        same_human_run(run, config(total_steps=2000, seed=1))
+    (run / "status.json").write_text(json.dumps({"state": "finished", "env_steps": 1000, "stop_reason": "budget"}))
+    assert same_human_run(run, config(total_steps=1000))["env_steps"] == 1000  # the same budget: the same run
+    with pytest.raises(SystemExit, match="not stopped by the plateau rule"):
+        same_human_run(run, config(total_steps=2000))
+    (run / "status.json").write_text(json.dumps({"state": "interrupted", "env_steps": 300}))
+    with pytest.raises(SystemExit, match="not a finished training run"):
+        same_human_run(run, config(total_steps=1000))
