@@ -1,13 +1,15 @@
 """Quality of the tuning loop: the scripted designer (the non-LLM baseline) from `rewards/goal_only`
 on `complex`, per iteration, next to the human reward trained with the same total budget.
 
-    python benchmarks/tune_quality.py --budget 200000 --iterations 5 [--candidates 2] [--out DIR]
+    python benchmarks/tune_quality.py [--budget 1000000] [--iterations 5] [--candidates 2] [--out DIR]
     python benchmarks/tune_quality.py --tiny          # a smoke run of a few hundred steps (CI-sized)
     python benchmarks/tune_quality.py ... --protocol-episodes 100   # also re-check on seeds 0-2 x 100
 
 Iteration 0 trains `rewards/goal_only` (Algorithm 1's start, here directly on `complex`: no
 `simple` phase); every later iteration trains the scripted designer's next candidates,
-warm-started from the last chosen policy. Every version and the human reward are evaluated on
+warm-started from the last chosen policy (if it reached --warm-start-min-success). The budget per
+candidate defaults to `fcca-mj tune`'s (1M steps; about 1.5 h per 4 iterations on 2 cores with the
+from-scratch settings of docs/results.md). Every version and the human reward are evaluated on
 the same `--eval-episodes` episodes (evaluation seed = --seed). The human reward gets the total
 environment steps the whole tuning run used (all candidates of all iterations; `--human-budget
 lineage` gives it only the steps along the chosen warm-start chain instead). 20 episodes decide the
@@ -17,7 +19,7 @@ and the human run again on seeds 0, 1, 2 x N episodes and adds a second table.
 Writes <out>/tune_quality.json (schema fcca-mj/bench/tune-quality/v1) and <out>/tune_quality.md;
 the tuning run itself lies in <out>/rewards/<run>/ (report it with `fcca-mj report`), training
 dirs in <out>/runs/. Rerunning with the same --out resumes the tuning run and reuses a finished
-human run.
+human run; `--human-run DIR` uses one trained elsewhere if its budget never bound it.
 """
 
 from __future__ import annotations
@@ -82,8 +84,9 @@ def same_human_run(run: Path, tc) -> dict:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--budget", type=int, default=200_000, help="environment steps per candidate")
-    ap.add_argument("--iterations", type=int, default=5)
+    ap.add_argument("--budget", type=int, default=TuneConfig.model_fields["total_steps"].default,
+                    help="environment steps per candidate (tune's default: %(default)s)")
+    ap.add_argument("--iterations", type=int, default=TuneConfig.model_fields["iterations"].default)
     ap.add_argument("--candidates", type=int, default=1)
     ap.add_argument("--eval-episodes", type=int, default=20)
     ap.add_argument("--scenario", default="complex")
