@@ -170,8 +170,9 @@ def cmd_scenario_show(args) -> int:
 
 # -- tune / report ------------------------------------------------------------------------------------
 TUNE_OPTIONS = ("run", "designer", "model", "base_url", "replay_from", "max_attempts", "iterations", "candidates",
-                "total_steps", "eta", "init_iterations", "init_scenario", "scenario", "train_scenario", "start_reward", "start_policy",
-                "warm_start_min_success", "tier", "seed", "eval_episodes", "backend", "workers", "runs_root")
+                "total_steps", "eta", "init_iterations", "init_scenario", "scenario", "train_scenario", "start_reward",
+                "start_policy", "warm_start_min_success", "tier", "seed", "eval_episodes", "backend", "workers",
+                "runs_root")
 
 
 def _train_overrides(items: list[str] | None) -> dict | None:

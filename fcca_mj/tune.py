@@ -9,11 +9,13 @@ Iterations k = 0 .. iterations-1 (the total, both phases together):
   earlier iteration reached success >= eta: iteration 0 asks the designer's initial request (the most
   convergent objective, reaching the goal; or uses `start_reward`), later ones feed the metrics back.
 - Algorithm 2, online tuning (`scenario`, default `complex`): every iteration trains its rewards
-  warm-started (`init_from`) from the last chosen policy under the plateau stopping rule, evaluates
+  warm-started (`init_from`) from the last chosen policy (if its success reached
+  `warm_start_min_success`) under the plateau stopping rule, evaluates
   the five metrics (success rate, hazard incidents, formation error, total time, average
   acceleration) on `eval_episodes` fixed episodes, and the next iteration's designer request renders
   them, the per-component reward statistics, the history of ALL earlier iterations and the original
-  requirements into the feedback prompt (`DesignRequest.feedback`).
+  requirements into the feedback prompt (`DesignRequest.feedback`). With `train_scenario` the
+  Algorithm 2 candidates train on that scenario instead; evaluation stays on `scenario`.
 
 Iteration k (k > 0) designs K candidates from the feedback on the chosen version of the last
 iteration that has one; every candidate is trained and evaluated (in parallel local processes or on
