@@ -32,6 +32,7 @@ from fcca_mj import REWARDS
 from fcca_mj.cli import _parse_sets
 from fcca_mj.evaluate import evaluate, policy_actor, write_json_atomic
 from fcca_mj.metrics import git_revision
+from fcca_mj.reward_api import load_reward
 from fcca_mj.scenario import load_scenario
 from fcca_mj.train import load_policy, make_config, train
 from fcca_mj.tune import TuneConfig, load_run, make_tune_config, read_json, resume_config, tune
@@ -56,11 +57,6 @@ def protocol(policy, label: str, tier: str, args, out: Path) -> dict:
     return {k: report["metrics"].get(k) for k, _, _ in COLUMNS}
 
 
-def _reward_text(path: str) -> str:
-    p = Path(path)
-    return (p / "reward.py" if p.is_dir() else p).read_text(encoding="utf-8")
-
-
 def same_human_run(run: Path, tc) -> dict:
     """The status of a finished human run that is the run this benchmark would train: the same config
     but for the budget, and stopped by the plateau rule before this budget. The learning rate and clip
@@ -71,7 +67,7 @@ def same_human_run(run: Path, tc) -> dict:
         raise SystemExit(f"--human-run {run}: not a finished training run (status.json state {status.get('state')})")
     saved, wanted = read_json(run / "config.json"), tc.model_dump()
     differ = sorted(k for k in wanted if k not in ("total_steps", "reward") and saved.get(k) != wanted[k])
-    if _reward_text(saved["reward"]) != _reward_text(wanted["reward"]):
+    if load_reward(saved["reward"]).source != load_reward(wanted["reward"]).source:
         differ.append("reward")
     if differ:
         raise SystemExit(f"--human-run {run}: its config differs in {', '.join(differ)}; train the human run here")
@@ -98,7 +94,8 @@ def main() -> None:
                     "(e.g. an `fcca-mj imitate` clone); default: both from scratch")
     ap.add_argument("--warm-start-min-success", type=float, metavar="S",
                     default=TuneConfig.model_fields["warm_start_min_success"].default,
-                    help="warm-start only from versions with success >= S (tune's option; default %(default)s; 0: always)")
+                    help="warm-start only from versions with success >= S "
+                         "(tune's option; default %(default)s; 0: always)")
     ap.add_argument("--human-budget", choices=["total", "lineage"], default="total")
     ap.add_argument("--human-run", default=None, metavar="DIR",
                     help="a finished human run to use instead of training one: the same config but for the budget, "
@@ -116,7 +113,8 @@ def main() -> None:
     out = Path(args.out)
     root, runs = out / "rewards", out / "runs"
     trained_on = f"_train_{Path(args.train_scenario).stem}" if args.train_scenario else ""
-    name = f"scripted_goal_only_{args.scenario}_s{args.seed}{trained_on}" + ("_from_policy" if args.start_policy else "")
+    name = (f"scripted_goal_only_{args.scenario}_s{args.seed}{trained_on}"
+            + ("_from_policy" if args.start_policy else ""))
     t0 = time.perf_counter()
 
     # 1. the tuning run (resumed if this --out already holds it)
@@ -176,7 +174,8 @@ def main() -> None:
               "train_overrides": cfg["train_overrides"], "train_scenario": train_scenario, "start_policy": start,
               "warm_start_min_success": cfg.get("warm_start_min_success", 0.0), "tuning_total_env_steps": total_steps,
               "human_budget": args.human_budget, "human_total_steps": budget, "per_iteration": rows,
-              "human": human, "human_status": status.get("state"), "human_run_dir": str(hdir), "run_dir": str(root / name),
+              "human": human, "human_status": status.get("state"), "human_run_dir": str(hdir),
+              "run_dir": str(root / name),
               "wall_time_s": round(time.perf_counter() - t0, 1), "git_revision": git_revision(), "tiny": args.tiny}
     write_json_atomic(out / "tune_quality.json", result)
     head = ["version", "env steps", *(t for _, t, _ in COLUMNS)]
@@ -186,8 +185,8 @@ def main() -> None:
              f"{budget} steps ({args.human_budget} budget of the tuning run: {total_steps} steps in all, "
              f"{lineage_steps} along the chosen chain)"
              + (f" and ran {human['env_steps']} (stop: {human['stop_reason']})." if human else ".")
-             + (f" The human run is `{hdir}` (`--human-run`; its budget {read_json(hdir / 'config.json')['total_steps']},"
-                " stopped by the plateau rule before either budget)." if args.human_run else "")
+             + (f" The human run is `{hdir}` (`--human-run`, trained with a budget of "
+                f"{read_json(hdir / 'config.json')['total_steps']})." if args.human_run else "")
              + (f" The iterations and the human run train on `{Path(train_scenario).name}`, every evaluation is on "
                 f"`{args.scenario}`." if train_scenario != args.scenario else "")
              + (f" Iteration 0 and the human run start from the policy {start}, not from scratch." if start else "")

@@ -248,7 +248,7 @@ def test_a_version_that_never_succeeds_is_not_warm_started_from(tmp_path, monkey
         tiny_config(tmp_path, warm_start_min_success=1.5)
 
 
-def test_train_scenario_trains_there_and_evaluates_on_the_task(tmp_path, monkeypatch):
+def test_train_scenario_trains_there_and_evaluates_on_the_task(tmp_path, monkeypatch, capsys):
     """train_scenario: Algorithm 2 trains on it; Algorithm 1 keeps init_scenario; every evaluation (the
     metrics that select and are fed back) runs on `scenario`."""
     real_train, trained_on = tune_mod.train, {}
@@ -277,6 +277,8 @@ def test_train_scenario_trains_there_and_evaluates_on_the_task(tmp_path, monkeyp
     with pytest.raises(ScenarioError, match="unknown scenario 'moon'"):
         tune(tiny_config(tmp_path, run="bad", train_scenario="moon"), root=tmp_path / "rewards")
     assert not (tmp_path / "rewards/bad").exists()  # refused before anything was written
+    assert cli.main(["tune", "--run", "bad", "--train-scenario", "moon", "--root", str(tmp_path / "rewards")]) == 2
+    assert "unknown scenario 'moon'" in capsys.readouterr().err  # the flag reaches TuneConfig
 
 
 def test_ray_backend(monkeypatch):
@@ -343,8 +345,10 @@ def test_tune_quality_reuses_only_a_human_run_the_budget_never_bound(tmp_path, m
 
     monkeypatch.syspath_prepend(str(Path(__file__).resolve().parents[1] / "benchmarks"))
     same_human_run = importlib.import_module("tune_quality").same_human_run
-    config = lambda **kw: make_config(**{"reward": str(REWARDS / "human"), "scenario": "complex", "seed": 0,  # noqa: E731
-                                         **TINY, **kw})
+
+    def config(**kw):
+        return make_config(**{"reward": str(REWARDS / "human"), "scenario": "complex", "seed": 0, **TINY, **kw})
+
     run = tmp_path / "human"
     run.mkdir()
     (run / "config.json").write_text(json.dumps(config(total_steps=1000).model_dump()))
