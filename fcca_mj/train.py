@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import csv
 import json
+import shutil
 import time
 from pathlib import Path
 from typing import Literal
@@ -73,6 +74,9 @@ class TrainConfig(BaseModel):
     min_delta: float = Field(0.01, ge=0, description="eval success gain that counts as progress")
     loss_tolerance: float = Field(0.1, ge=0, description="relative policy-loss change that counts as converged")
     final_eval_episodes: int = Field(100, gt=0)
+    final_policy: Literal["last", "best"] = Field(
+        "last", description="the policy the run keeps: the last one, or the checkpoint with the highest evaluation "
+        "success (the latest of equals), as SB3's EvalCallback keeps best_model")
     init_from: str | None = Field(None, description="run directory or policy.zip to warm-start from")
     freeze_actor_steps: int = Field(0, ge=0, description="env steps during which only the critic learns: after a "
                                     "warm start (e.g. behaviour cloning) a fresh critic's noisy advantages would "
@@ -140,6 +144,7 @@ class TrainMonitor(BaseCallback):
         state = state or {}
         self.rule.success, self.rule.loss = state.get("eval_success", []), state.get("eval_loss", [])
         self.best_success = state.get("best_success", -1.0)
+        self.best_steps = state.get("best_steps")
         self.next_eval = state.get("next_eval", cfg.eval_every)
         self.recent: list[float] = []
         self.ep_returns = np.zeros(vec.n_envs)
@@ -214,8 +219,8 @@ class TrainMonitor(BaseCallback):
         self.logger.record("eval/success_rate", m["success_rate"])
         self.logger.record("eval/collision_rate", m["collision_rate"])
         self.logger.record("eval/formation_error", m["formation_error"])
-        if m["success_rate"] > self.best_success:
-            self.best_success = m["success_rate"]
+        if m["success_rate"] >= self.best_success:  # the latest of equals: it has trained longest
+            self.best_success, self.best_steps = m["success_rate"], self.env_steps()
             save_policy(self.model, self.run / "best")
         stop = self.rule.update(m["success_rate"], loss)
         self.checkpoint()
@@ -229,7 +234,7 @@ class TrainMonitor(BaseCallback):
         save_policy(self.model, ck)
         write_json_atomic(ck / "state.json", {"env_steps": self.env_steps(), "eval_success": self.rule.success,
                                               "eval_loss": self.rule.loss, "best_success": self.best_success,
-                                              "next_eval": self.next_eval})
+                                              "best_steps": self.best_steps, "next_eval": self.next_eval})
 
     def _on_training_end(self) -> None:
         self.bar.close()
@@ -357,13 +362,21 @@ def _train(cfg: TrainConfig, run: Path, scenario, reward_fn, resume: bool, progr
         write_json_atomic(run / "components.json", {k: v / monitor.component_count
                                                     for k, v in monitor.component_totals.items()})
     save_policy(model, run)
+    kept = {"policy": "last", "policy_env_steps": monitor.env_steps()}
+    if cfg.final_policy == "best" and monitor.best_steps is not None:
+        for name in ("policy.zip", "vecnormalize.pkl"):  # the copy goes through a rename: never a half-file
+            tmp = run / f".{name}.tmp"
+            shutil.copyfile(run / "best" / name, tmp)
+            tmp.replace(run / name)
+        model = load_policy(run)
+        kept = {"policy": "best", "policy_env_steps": monitor.best_steps, "best_eval_success": monitor.best_success}
     final = evaluate(scenario, cfg.tier, policy_actor(model), f"ppo:{Path(cfg.reward).name}", seeds=[cfg.seed],
                      n_per_seed=cfg.final_eval_episodes, progress=progress, out=run / "eval.json",
                      extra={"env_steps": monitor.env_steps(), "train_wall_time_s": train_wall,
-                            "stop_reason": monitor.stop_reason, "reward": cfg.reward},
+                            "stop_reason": monitor.stop_reason, "reward": cfg.reward, **kept},
                      task_kwargs={"team_reward": cfg.team_reward})
     status = {"state": "finished", "env_steps": monitor.env_steps(), "stop_reason": monitor.stop_reason,
-              "train_wall_time_s": train_wall, "success_rate": final["metrics"]["success_rate"]}
+              "train_wall_time_s": train_wall, "success_rate": final["metrics"]["success_rate"], **kept}
     write_json_atomic(run / "status.json", status)
     return status
 
