@@ -1,8 +1,9 @@
 """Training: SB3 PPO with one policy shared by all robots, CTDE networks, a plateau stopping rule.
 
-A run directory holds `config.json`, `policy.zip` (+ `vecnormalize.pkl`), `train_log.csv`,
-TensorBoard logs under `tb/`, `checkpoints/latest.zip` (for `--resume`), `eval.json`
-and `status.json` ({"state": "running" | "finished" | "failed", ...}).
+A run directory holds `config.json`, `policy.zip` (+ `vecnormalize.pkl`; the last policy, or with
+`final_policy="best"` the copy of `best/`, the evaluated one with the highest success), `train_log.csv`,
+TensorBoard logs under `tb/`, `checkpoints/` (for `--resume`), `eval.json`
+and `status.json` ({"state": "running" | "finished" | "interrupted" | "failed", ...}).
 
 Budgets count environment steps: one decision of the whole team (three agent steps).
 """

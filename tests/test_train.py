@@ -255,3 +255,35 @@ def test_a_policy_trained_without_obstacles_evaluates_where_there_are_some(tiny_
     per_seed = run_episodes(load_scenario("simple"), "planar", policy_actor(model), seeds=[0], n_per_seed=2,
                             n_envs=2, progress=False)
     assert len(per_seed[0]) == 2 and all(m.steps > 0 for m in per_seed[0])
+
+
+@pytest.mark.parametrize("final_policy", ["best", "last"])
+def test_final_policy_best_keeps_the_checkpoint_with_the_highest_evaluation_success(tmp_path, monkeypatch,
+                                                                                   final_policy):
+    import fcca_mj.train as train_module
+
+    # evaluations at 512, 1024, 1536, 2048 env steps (8 envs: the step count moves by 8) get scripted success
+    real_evaluate, scripted = train_module.evaluate, [0.2, 0.6, 0.6, 0.1]
+
+    def evaluate(*args, **kwargs):  # the final evaluation (written to eval.json) is real
+        if kwargs.get("out") is not None:
+            return real_evaluate(*args, **kwargs)
+        return {"metrics": {"success_rate": scripted.pop(0), "collision_rate": 0.0, "avg_time_s": 1.0,
+                            "formation_error": 0.1}}
+
+    monkeypatch.setattr(train_module, "evaluate", evaluate)
+    cfg = make_config(scenario="open", total_steps=2048, eval_every=512, patience=50, final_policy=final_policy,
+                      **{**TINY, "final_eval_episodes": 2})
+    status = train(cfg, tmp_path / "run", progress=False)
+    assert scripted == [] and status["state"] == "finished"
+    run = tmp_path / "run"
+    params = {name: load_policy(run / name).policy.state_dict() for name in (".", "best", "checkpoints")}
+    same = {name: all((params["."][k] == v).all() for k, v in p.items()) for name, p in params.items()}
+    kept = json.loads((run / "eval.json").read_text())
+    if final_policy == "best":  # the later of the two 0.6 evaluations, not the last policy
+        assert same["best"] and not same["checkpoints"]
+        assert kept["policy"] == status["policy"] == "best" and kept["policy_env_steps"] == 1536
+        assert kept["best_eval_success"] == 0.6
+    else:
+        assert same["checkpoints"] and not same["best"]
+        assert kept["policy"] == "last" and kept["policy_env_steps"] == status["env_steps"]
