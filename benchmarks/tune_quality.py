@@ -103,6 +103,8 @@ def main() -> None:
     ap.add_argument("--protocol-episodes", type=int, default=0, metavar="N",
                     help="also evaluate every chosen version and the human run on seeds 0-2 x N episodes")
     ap.add_argument("--train", action="append", default=[], metavar="KEY=VALUE", help="TrainConfig override")
+    ap.add_argument("--warm-train", action="append", default=[], metavar="KEY=VALUE",
+                    help="TrainConfig override for the iterations that warm-start (the human run never does)")
     ap.add_argument("--out", default="runs/bench_tune_quality", help="output directory")
     ap.add_argument("--tiny", action="store_true", help="smoke run: 256 steps, 2 iterations, 4 episodes")
     args = ap.parse_args()
@@ -127,6 +129,7 @@ def main() -> None:
                                start_reward=str(REWARDS / "goal_only"), seed=args.seed,
                                eval_episodes=args.eval_episodes, workers=args.workers, runs_root=str(runs.resolve()),
                                train_overrides=overrides, start_policy=args.start_policy,
+                               warm_train_overrides=_parse_sets(args.warm_train, flag="--warm-train"),
                                warm_start_min_success=args.warm_start_min_success,
                                train_scenario=args.train_scenario)
         tune(cfg, root=root)
@@ -171,7 +174,8 @@ def main() -> None:
     result = {"schema": SCHEMA, "scenario": args.scenario, "designer": run["designer"], "start_reward": "goal_only",
               "budget_per_candidate": cfg["total_steps"], "iterations": cfg["iterations"],
               "candidates": cfg["candidates"], "eval_episodes": cfg["eval_episodes"], "eval_seed": cfg["seed"],
-              "train_overrides": cfg["train_overrides"], "train_scenario": train_scenario, "start_policy": start,
+              "train_overrides": cfg["train_overrides"], "warm_train_overrides": cfg.get("warm_train_overrides", {}),
+              "train_scenario": train_scenario, "start_policy": start,
               "warm_start_min_success": cfg.get("warm_start_min_success", 0.0), "tuning_total_env_steps": total_steps,
               "human_budget": args.human_budget, "human_total_steps": budget, "per_iteration": rows,
               "human": human, "human_status": status.get("state"), "human_run_dir": str(hdir),

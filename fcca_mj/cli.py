@@ -186,6 +186,7 @@ def cmd_tune(args) -> int:
 
     options = {name: getattr(args, name) for name in TUNE_OPTIONS}
     options["train_overrides"] = _train_overrides(args.train)
+    options["warm_train_overrides"] = _parse_sets(args.warm_train, flag="--warm-train") or None
     try:
         if args.resume:
             path = Path(args.resume)
@@ -386,6 +387,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--workers", type=int, default=None, help="parallel local candidates (default: CPU count)")
     p.add_argument("--train", action="append", default=None, metavar="KEY=VALUE",
                    help="a training override (TrainConfig field), e.g. --train n_envs=4; repeatable")
+    p.add_argument("--warm-train", action="append", default=None, metavar="KEY=VALUE",
+                   help="an override for the iterations that warm-start from the last chosen version, over --train, "
+                        "e.g. --warm-train learning_rate=1e-4; repeatable")
     p.add_argument("--root", default=None, help="rewards root (default: $FCCA_REWARDS_DIR or <repo>/rewards)")
     p.add_argument("--runs-root", default=None, help="training runs root (default: $FCCA_RUNS_DIR or <repo>/runs)")
     p.add_argument("--resume", default=None, metavar="REWARDS/RUN", help="continue a stopped run where it stopped")

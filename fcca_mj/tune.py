@@ -54,7 +54,7 @@ from pathlib import Path
 from typing import Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, ValidationInfo, field_validator
 
 from fcca_mj import REWARDS, ROOT
 from fcca_mj.evaluate import policy_actor, write_json_atomic
@@ -109,6 +109,9 @@ class TuneConfig(BaseModel):
     workers: int | None = Field(None, gt=0, description="parallel candidates (local); default: CPU count")
     runs_root: str | None = Field(None, description="training run dirs (default $FCCA_RUNS_DIR or <repo>/runs)")
     train_overrides: dict = Field(default_factory=dict, description="extra TrainConfig fields (n_envs, ...)")
+    warm_train_overrides: dict = Field(
+        default_factory=dict, description="TrainConfig fields for the iterations that warm-start from the last "
+        "chosen version, over train_overrides: e.g. a lower learning_rate to fine-tune rather than retrain")
 
     @field_validator("run")
     @classmethod
@@ -117,12 +120,12 @@ class TuneConfig(BaseModel):
             raise ValueError(f"run name {v!r}: use letters, digits, '.', '_' or '-' (it names a directory)")
         return v
 
-    @field_validator("train_overrides")
+    @field_validator("train_overrides", "warm_train_overrides")
     @classmethod
-    def _overrides(cls, v: dict) -> dict:
+    def _overrides(cls, v: dict, info: ValidationInfo) -> dict:
         clash = sorted(LOOP_KEYS & v.keys())
         if clash:
-            raise ValueError(f"train_overrides may not set {', '.join(clash)}: the tuning loop sets them "
+            raise ValueError(f"{info.field_name} may not set {', '.join(clash)}: the tuning loop sets them "
                              "(use the tune options instead)")
         try:
             make_config(**v)
@@ -650,7 +653,8 @@ def tune(cfg: TuneConfig, root: str | Path | None = None, resume: bool = False, 
                         if warm and base_train != train_scenario else None)
             n_cand = 1 if (k == 0 and cfg.start_reward) else cfg.candidates
             train_kwargs = {"final_eval_episodes": cfg.eval_episodes, **cfg.train_overrides,
-                            "scenario": train_scenario, "tier": cfg.tier, "total_steps": cfg.total_steps,
+                            **(cfg.warm_train_overrides if warm else {}), "scenario": train_scenario,
+                            "tier": cfg.tier, "total_steps": cfg.total_steps,
                             "seed": cfg.seed + k, "init_from": init_from}
             team_reward = make_config(**train_kwargs).team_reward
             jobs = []
