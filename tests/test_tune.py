@@ -281,6 +281,29 @@ def test_train_scenario_trains_there_and_evaluates_on_the_task(tmp_path, monkeyp
     assert "unknown scenario 'moon'" in capsys.readouterr().err  # the flag reaches TuneConfig
 
 
+def test_warm_train_overrides_apply_only_to_the_iterations_that_warm_start(tmp_path, monkeypatch, capsys):
+    real_train, seen = tune_mod.train, {}
+
+    def spy(tc, out, resume=False, progress=True):
+        seen[Path(out).parent.name] = (tc.learning_rate, tc.init_from)
+        return real_train(tc, out, resume=resume, progress=progress)
+
+    monkeypatch.setattr(tune_mod, "train", spy)
+    cfg = tiny_config(tmp_path, run="warm", candidates=1, iterations=2, warm_start_min_success=0.0,
+                      warm_train_overrides={"learning_rate": 1e-4})
+    tune(cfg, root=tmp_path / "rewards", log=lambda *_: None)
+    from fcca_mj.train import TrainConfig
+
+    assert seen["iter_0"] == (TrainConfig.model_fields["learning_rate"].default, None)  # plain settings
+    assert seen["iter_1"][0] == 1e-4 and seen["iter_1"][1].endswith("iter_0/cand_0/policy.zip")
+    stored = json.loads((tmp_path / "rewards/warm/run.json").read_text())["config"]
+    assert stored["warm_train_overrides"] == {"learning_rate": 1e-4}  # kept for --resume
+    with pytest.raises(TuneError, match="warm_train_overrides may not set seed"):
+        make_tune_config(run="x", warm_train_overrides={"seed": 3})
+    assert cli.main(["tune", "--run", "bad", "--warm-train", "lr=1", "--root", str(tmp_path / "rewards")]) == 2
+    assert "unknown key 'lr'" in capsys.readouterr().err  # the flag reaches TuneConfig
+
+
 def test_ray_backend(monkeypatch):
     monkeypatch.setitem(sys.modules, "ray", None)  # not installed: a clear error
     with pytest.raises(TuneError, match=r"fcca-mj\[ray\]"):
