@@ -175,17 +175,13 @@ TUNE_OPTIONS = ("run", "designer", "model", "base_url", "replay_from", "max_atte
                 "runs_root")
 
 
-def _train_overrides(items: list[str] | None) -> dict | None:
-    """`--train key=value` (value parsed as JSON, else kept as a string) -> dict."""
-    return _parse_sets(items, flag="--train") or None
-
-
 def cmd_tune(args) -> int:
     from fcca_mj.designers import DesignerError
     from fcca_mj.tune import TuneError, make_tune_config, resume_config, tune
 
     options = {name: getattr(args, name) for name in TUNE_OPTIONS}
-    options["train_overrides"] = _train_overrides(args.train)
+    # None where the flag is not given
+    options["train_overrides"] = _parse_sets(args.train, flag="--train") or None
     options["warm_train_overrides"] = _parse_sets(args.warm_train, flag="--warm-train") or None
     try:
         if args.resume:

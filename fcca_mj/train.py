@@ -262,6 +262,15 @@ def save_policy(model: PPO, directory: Path) -> None:
         tmp.replace(directory / "vecnormalize.pkl")
 
 
+def copy_policy(src: Path, dest: Path) -> None:
+    """policy.zip and vecnormalize.pkl (if there) from directory src into dest, each through a rename."""
+    for name in ("policy.zip", "vecnormalize.pkl"):
+        if (src / name).exists():
+            tmp = dest / f".{name}.tmp"
+            shutil.copy2(src / name, tmp)
+            tmp.replace(dest / name)
+
+
 def resolve_policy(path: str | Path) -> Path:
     p = Path(path)
     if p.is_dir():
@@ -362,15 +371,13 @@ def _train(cfg: TrainConfig, run: Path, scenario, reward_fn, resume: bool, progr
     if monitor.component_count:  # mean of each scaled reward term per agent step, over the whole training
         write_json_atomic(run / "components.json", {k: v / monitor.component_count
                                                     for k, v in monitor.component_totals.items()})
-    save_policy(model, run)
-    kept = {"policy": "last", "policy_env_steps": monitor.env_steps()}
     if cfg.final_policy == "best" and monitor.best_steps is not None:
-        for name in ("policy.zip", "vecnormalize.pkl"):  # the copy goes through a rename: never a half-file
-            tmp = run / f".{name}.tmp"
-            shutil.copyfile(run / "best" / name, tmp)
-            tmp.replace(run / name)
+        copy_policy(run / "best", run)
         model = load_policy(run)
         kept = {"policy": "best", "policy_env_steps": monitor.best_steps, "best_eval_success": monitor.best_success}
+    else:
+        save_policy(model, run)
+        kept = {"policy": "last", "policy_env_steps": monitor.env_steps()}
     final = evaluate(scenario, cfg.tier, policy_actor(model), f"ppo:{Path(cfg.reward).name}", seeds=[cfg.seed],
                      n_per_seed=cfg.final_eval_episodes, progress=progress, out=run / "eval.json",
                      extra={"env_steps": monitor.env_steps(), "train_wall_time_s": train_wall,

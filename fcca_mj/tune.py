@@ -59,7 +59,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, ValidationIn
 from fcca_mj import REWARDS, ROOT
 from fcca_mj.evaluate import policy_actor, write_json_atomic
 from fcca_mj.run_lock import RunLock
-from fcca_mj.train import TrainError, load_policy, make_config, train
+from fcca_mj.train import TrainError, copy_policy, load_policy, make_config, train
 
 RUN_SCHEMA = "fcca-mj/tune-run/v1"
 ITERATION_SCHEMA = "fcca-mj/tune-iteration/v1"
@@ -164,12 +164,6 @@ def write_text_atomic(path: Path, text: str) -> None:
     tmp = path.with_name(f".{path.name}.tmp")
     tmp.write_text(text, encoding="utf-8")
     os.replace(tmp, path)
-
-
-def copy_atomic(src: Path, dest: Path) -> None:
-    tmp = dest.with_name(f".{dest.name}.tmp")
-    shutil.copy2(src, tmp)
-    os.replace(tmp, dest)
 
 
 def iter_dir(run_dir: Path, k: int) -> Path:
@@ -705,9 +699,7 @@ def tune(cfg: TuneConfig, root: str | Path | None = None, resume: bool = False, 
             if chosen is not None:
                 cdir = cand_dir(run_dir, k, chosen)
                 src = results[chosen]
-                for name in ("policy.zip", "vecnormalize.pkl"):
-                    if (Path(src["train_dir"]) / name).exists():
-                        copy_atomic(Path(src["train_dir"]) / name, cdir / name)
+                copy_policy(Path(src["train_dir"]), cdir)
                 source = (cdir / "reward.py").read_text(encoding="utf-8")
                 rec.update(metrics=src["metrics"], components=src["components"], reward_source=source,
                            reward_sha256=hashlib.sha256(source.encode()).hexdigest(),
