@@ -8,7 +8,7 @@ replay it, so the same seed gives the same episode in `planar` and `wheeled`.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Literal
 
@@ -157,6 +157,30 @@ def sample_episode(cfg: ScenarioConfig, seed: int) -> Episode:
         obstacle_end=np.asarray(ends, dtype=float).reshape(m, 2),
         obstacle_speed=speed,
     )
+
+
+def with_active_obstacles(cfg: ScenarioConfig, ep: Episode, active: int) -> Episode:
+    """The episode with all but `active` of its obstacles parked, static, in the arena's far corner.
+
+    The obstacle curriculum of training: the world keeps all its obstacles (the critic's global state
+    and the simulated bodies keep their size) while only `active` of them, chosen per episode, move and
+    stand where the scenario drew them. Parked obstacles are real static obstacles in the corner
+    opposite the start-to-goal corridor, one footprint plus clearance apart, so nothing meets them on the
+    way to the goal.
+    """
+    m = len(ep.obstacle_speed)
+    if active >= m:
+        return ep
+    keep = np.zeros(m, dtype=bool)
+    keep[np.random.default_rng([ep.seed, 1]).permutation(m)[:max(active, 0)]] = True
+    corner = np.array([cfg.arena_half - 1.0, -(cfg.arena_half - 1.0)])  # (+x, -y): away from start and goals
+    step = 2 * cfg.obstacle_radius + cfg.obstacle_clearance
+    per_row = max(1, int((cfg.arena_half - 1.0) // step))
+    slots = np.array([corner + step * np.array([-(k % per_row), k // per_row]) for k in range(m)])
+    start, end, speed = ep.obstacle_start.copy(), ep.obstacle_end.copy(), ep.obstacle_speed.copy()
+    start[~keep] = end[~keep] = slots[: (~keep).sum()]
+    speed[~keep] = 0.0
+    return replace(ep, obstacle_start=start, obstacle_end=end, obstacle_speed=speed)
 
 
 def _assign_without_crossing(starts: np.ndarray, goals: np.ndarray) -> np.ndarray:

@@ -26,7 +26,7 @@ from fcca_mj import formation as fm
 from fcca_mj.metrics import EpisodeMetrics
 from fcca_mj.observe import (K_OBSTACLES, AgentObs, EventObs, FormationObs, ObstacleObs, PreviousObs, RewardObs,
                              global_state, nearest_obstacles, policy_inputs)
-from fcca_mj.scenario import Episode, ScenarioConfig
+from fcca_mj.scenario import Episode, ScenarioConfig, with_active_obstacles
 from fcca_mj.sim import make_sim
 
 RewardFn = Callable[[RewardObs], tuple[np.ndarray, dict[str, np.ndarray]]]
@@ -112,6 +112,8 @@ class FCCATask:
         self.reward_fn = reward_fn or progress_reward
         self.team_reward = team_reward
         self.end_on_collision = end_on_collision
+        self.active_obstacles = self.m  # fewer: an obstacle curriculum parks the rest (with_active_obstacles)
+        self.episode_obstacles = np.full(n_envs, self.m)  # active obstacles of each env's current episode
         self.rng = np.random.default_rng(seed)
         self._episode_seeds = list(episode_seeds) if episode_seeds is not None else None
         # per env: the goal shape in the robots' assigned order (goals are matched to robots per episode)
@@ -146,6 +148,8 @@ class FCCATask:
         ids = list(range(self.n_envs)) if env_ids is None else list(env_ids)
         seeds = [self.next_episode_seed() for _ in ids] if seeds is None else list(seeds)
         eps = [self.cfg.sample(s) for s in seeds]
+        if self.active_obstacles < self.m:
+            eps = [with_active_obstacles(self.cfg, ep, self.active_obstacles) for ep in eps]
         self.sim.reset(ids, eps)
         for i, ep in zip(ids, eps):
             self.episodes[i] = ep
@@ -153,6 +157,7 @@ class FCCATask:
             self._desired_lap[i] = fm.desired_laplacian(ep.goals)
             self._desired_rel[i] = (ep.goals[None] - ep.goals[:, None])[self._others].reshape(self.n, self.n - 1, 2)
         idx = np.asarray(ids)
+        self.episode_obstacles[idx] = min(self.active_obstacles, self.m)
         self.step_count[idx] = 0
         pos = self.sim.robot_pos()[idx]
         self._prev_dist[idx] = np.linalg.norm(self.goals[idx] - pos, axis=-1)

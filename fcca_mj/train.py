@@ -21,7 +21,7 @@ import numpy as np
 import torch
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 from stable_baselines3 import PPO
-from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.callbacks import BaseCallback, CallbackList
 from stable_baselines3.common.vec_env import VecNormalize
 from tqdm import tqdm
 
@@ -83,6 +83,15 @@ class TrainConfig(BaseModel):
                                     "warm start (e.g. behaviour cloning) a fresh critic's noisy advantages would "
                                     "otherwise undo the copied actor")
     torch_threads: int = Field(1, gt=0)
+    curriculum: Literal["none", "obstacles"] = Field(
+        "none", description="'obstacles': start with every obstacle parked in a far corner and activate them one "
+        "by one as training succeeds (see ObstacleCurriculum); evaluation always uses the full scenario")
+    curriculum_threshold: float = Field(0.7, gt=0, le=1, description="training success rate, over the last "
+                                        "curriculum_window episodes at the current level, that activates one more "
+                                        "obstacle")
+    curriculum_window: int = Field(100, gt=0, description="training episodes that judge a curriculum level")
+    curriculum_steps: int = Field(500_000, gt=0, description="env steps by which every obstacle is active whatever "
+                                  "the success (a linear ramp that bounds the gated one from below)")
 
 
 class TrainError(ValueError):
@@ -112,7 +121,9 @@ class PlateauRule:
 
     Plateau: over the last `patience` evaluations, success never beat the best before them by more
     than `min_delta`, and the mean policy loss of that window moved less than `loss_tolerance` (relative)
-    from the window before it. The step budget stays the hard bound.
+    from the window before it. A run without any successful evaluation yet never stops here: from
+    scratch, a policy can hold the triangle and wait (flat loss, 0 % success) for a long time before
+    its first success. The step budget stays the hard bound.
     """
 
     def __init__(self, patience: int, min_delta: float, loss_tolerance: float):
@@ -124,7 +135,7 @@ class PlateauRule:
         self.success.append(success)
         self.loss.append(policy_loss)
         p = self.patience
-        if len(self.success) < 2 * p:
+        if len(self.success) < 2 * p or max(self.success) <= 0:  # a run that never succeeded has not converged
             return False
         before, window = self.success[:-p], self.success[-p:]
         no_gain = max(window) <= max(before) + self.min_delta
@@ -163,7 +174,8 @@ class TrainMonitor(BaseCallback):
         self.log = csv.writer(self.log_file)
         if new:
             self.log.writerow(["env_steps", "wall_s", "train_success", "train_return", "eval_success",
-                               "eval_collision", "eval_time_s", "eval_formation", "policy_loss", "value_loss"])
+                               "eval_collision", "eval_time_s", "eval_formation", "policy_loss", "value_loss",
+                               "active_obstacles"])
 
     def env_steps(self) -> int:
         return self.num_timesteps // self.n_agents
@@ -196,8 +208,10 @@ class TrainMonitor(BaseCallback):
             self.recent = (self.recent + [float(m.success)])[-100:]
         self.bar.n = min(self.env_steps(), self.cfg.total_steps)
         if self.n_calls % 20 == 0:
+            task = self.vec.task
+            extra = {"obstacles": f"{task.active_obstacles}/{task.m}"} if task.active_obstacles < task.m else {}
             self.bar.set_postfix(success=f"{np.mean(self.recent) if self.recent else 0:.2f}",
-                                 ret=f"{np.mean(self.recent_returns) if self.recent_returns else 0:.1f}")
+                                 ret=f"{np.mean(self.recent_returns) if self.recent_returns else 0:.1f}", **extra)
             self.bar.refresh()
         if self.env_steps() >= self.next_eval:
             self.next_eval += self.cfg.eval_every
@@ -215,7 +229,8 @@ class TrainMonitor(BaseCallback):
         vloss = self.model.logger.name_to_value.get("train/value_loss", float("nan"))
         self.log.writerow([self.env_steps(), round(time.perf_counter() - self.t0, 1),
                            np.mean(self.recent) if self.recent else "", np.mean(self.recent_returns) if self.recent_returns else "",
-                           m["success_rate"], m["collision_rate"], m["avg_time_s"], m["formation_error"], loss, vloss])
+                           m["success_rate"], m["collision_rate"], m["avg_time_s"], m["formation_error"], loss, vloss,
+                           self.vec.task.active_obstacles])
         self.log_file.flush()
         self.logger.record("eval/success_rate", m["success_rate"])
         self.logger.record("eval/collision_rate", m["collision_rate"])
@@ -223,7 +238,8 @@ class TrainMonitor(BaseCallback):
         if m["success_rate"] >= self.best_success:  # the latest of equals: it has trained longest
             self.best_success, self.best_steps = m["success_rate"], self.env_steps()
             save_policy(self.model, self.run / "best")
-        stop = self.rule.update(m["success_rate"], loss)
+        # the stopping rule judges the full scenario only: during an obstacle curriculum it waits
+        stop = self.rule.update(m["success_rate"], loss) if self.vec.task.active_obstacles >= self.vec.task.m else False
         self.checkpoint()
         if stop:
             self.stop_reason = "plateau"
@@ -235,11 +251,60 @@ class TrainMonitor(BaseCallback):
         save_policy(self.model, ck)
         write_json_atomic(ck / "state.json", {"env_steps": self.env_steps(), "eval_success": self.rule.success,
                                               "eval_loss": self.rule.loss, "best_success": self.best_success,
-                                              "best_steps": self.best_steps, "next_eval": self.next_eval})
+                                              "best_steps": self.best_steps, "next_eval": self.next_eval,
+                                              "active_obstacles": int(self.vec.task.active_obstacles)})
 
     def _on_training_end(self) -> None:
         self.bar.close()
         self.log_file.close()
+
+
+class ObstacleCurriculum(BaseCallback):
+    """Activate the scenario's obstacles one by one as the team learns (Algorithm 1's "simple first"
+    inside one run).
+
+    From scratch on `complex`, a policy that cannot yet avoid obstacles does best by holding the
+    triangle at the start and waiting (moving costs collisions, waiting costs little). Among few
+    obstacles driving to the goal pays at once, and each added obstacle then teaches avoidance to a
+    policy that already drives. One more obstacle becomes active once the training success rate over
+    the last `window` episodes played at the current level reaches `threshold`; a linear ramp to all
+    obstacles at `ramp_steps` bounds the level from below, so a level the policy cannot pass does not
+    hold the run.
+    """
+
+    def __init__(self, vec: FCCAVecEnv, threshold: float, window: int, ramp_steps: int):
+        super().__init__()
+        self.vec, self.task = vec, vec.task
+        self.threshold, self.window, self.ramp_steps = threshold, window, ramp_steps
+        self.outcomes: list[bool] = []
+
+    @property
+    def complete(self) -> bool:
+        return self.task.active_obstacles >= self.task.m
+
+    def _on_step(self) -> bool:
+        if self.complete:
+            return True
+        task, n = self.task, self.vec.n_agents
+        level = task.active_obstacles
+        for env in np.flatnonzero(self.locals["dones"][::n]):
+            metrics = self.locals["infos"][env * n]["episode_metrics"]
+            if self._played_at[env] == level:
+                self.outcomes = (self.outcomes + [metrics.success])[-self.window:]
+        self._played_at = task.episode_obstacles.copy()
+        gated = level + (len(self.outcomes) >= self.window and np.mean(self.outcomes) >= self.threshold)
+        ramp = int(task.m * (self.num_timesteps // n) / self.ramp_steps)
+        new = min(max(gated, ramp), task.m)
+        if new != level:
+            task.active_obstacles = new  # episodes that start from now on
+            self.outcomes = []
+        return True
+
+    def _on_rollout_end(self) -> None:
+        self.logger.record("curriculum/obstacles", self.task.active_obstacles)
+
+    def _on_training_start(self) -> None:
+        self._played_at = self.task.episode_obstacles.copy()
 
 
 def set_actor_trainable(policy: CTDEPolicy, trainable: bool) -> None:
@@ -334,8 +399,11 @@ def _train(cfg: TrainConfig, run: Path, scenario, reward_fn, resume: bool, progr
     vec = FCCAVecEnv(scenario, cfg.tier, n_envs=cfg.n_envs, reward_fn=reward_fn, seed=cfg.seed,
                      team_reward=cfg.team_reward, end_on_collision=cfg.end_on_collision)
     state = None
+    if cfg.curriculum == "obstacles":
+        vec.task.active_obstacles = 0
     if resume:
         state = json.loads((run / "checkpoints" / "state.json").read_text())
+        vec.task.active_obstacles = state.get("active_obstacles", vec.task.m)
         env = VecNormalize.load(str(run / "checkpoints" / "vecnormalize.pkl"), vec)
         model = PPO.load(run / "checkpoints" / "policy.zip", env=env, device="cpu",
                          custom_objects={"policy_class": CTDEPolicy}, tensorboard_log=str(run / "tb"))
@@ -348,6 +416,10 @@ def _train(cfg: TrainConfig, run: Path, scenario, reward_fn, resume: bool, progr
             write_json_atomic(run / "warm_start.json", {"from": str(resolve_policy(cfg.init_from)), "fresh": fresh})
         start = 0
     monitor = TrainMonitor(cfg, run, vec, start_steps=start, state=state, progress=progress)
+    callbacks = [monitor]
+    if cfg.curriculum == "obstacles":
+        callbacks.append(ObstacleCurriculum(vec, cfg.curriculum_threshold, cfg.curriculum_window,
+                                            cfg.curriculum_steps))
     write_json_atomic(run / "status.json", {"state": "running", "env_steps": start})
     t0 = time.perf_counter()
     remaining = cfg.total_steps * vec.n_agents - model.num_timesteps
@@ -355,7 +427,7 @@ def _train(cfg: TrainConfig, run: Path, scenario, reward_fn, resume: bool, progr
     _term_as_interrupt()
     try:
         if remaining > 0:
-            model.learn(total_timesteps=remaining, callback=monitor, reset_num_timesteps=False,
+            model.learn(total_timesteps=remaining, callback=CallbackList(callbacks), reset_num_timesteps=False,
                         tb_log_name="ppo", progress_bar=False)
     except RewardFailure as err:
         monitor._on_training_end()

@@ -79,3 +79,26 @@ def test_user_files(tmp_path):
         load_scenario(yml)
     with pytest.raises(ScenarioError, match="unknown scenario"):
         load_scenario("nowhere")
+
+
+def test_with_active_obstacles_parks_the_rest_far_from_the_team():
+    from fcca_mj.scenario import with_active_obstacles
+
+    cfg = load_scenario("complex")
+    for seed in range(20):
+        ep = cfg.sample(seed)
+        for k in range(cfg.n_obstacles + 1):
+            out = with_active_obstacles(cfg, ep, k)
+            same = (out.obstacle_start == ep.obstacle_start).all(1) & (out.obstacle_speed == ep.obstacle_speed)
+            assert same.sum() >= k  # the active ones are exactly as drawn
+            parked = ~same
+            assert (out.obstacle_speed[parked] == 0).all()
+            assert (out.obstacle_start[parked] == out.obstacle_end[parked]).all()
+            pts = out.obstacle_start[parked]
+            if len(pts) > 1:
+                gaps = np.linalg.norm(pts[:, None] - pts[None], axis=-1)[~np.eye(len(pts), dtype=bool)]
+                assert gaps.min() >= 2 * cfg.obstacle_radius
+            team = np.concatenate([ep.starts, ep.goals])
+            assert len(pts) == 0 or np.linalg.norm(pts[:, None] - team[None], axis=-1).min() > 5.0
+            assert (np.abs(pts) < cfg.arena_half).all()
+        assert with_active_obstacles(cfg, ep, cfg.n_obstacles) is ep

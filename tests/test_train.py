@@ -7,6 +7,7 @@ import subprocess
 import sys
 import time
 
+import numpy as np
 import pytest
 
 from fcca_mj import REWARDS
@@ -146,6 +147,68 @@ def test_plateau_rule():
     assert flat[-1] is True
     moving_loss = PlateauRule(3, 0.01, 0.1)
     assert not any(moving_loss.update(0.5, -0.01 * (1 + i)) for i in range(8))
+    # a run that has never succeeded is waiting, not converged: flat loss and 0 % never stop it
+    waiting = PlateauRule(3, 0.01, 0.1)
+    assert not any(waiting.update(0.0, -0.01) for _ in range(20))
+    assert not waiting.update(0.05, -0.01)  # its first success starts the count
+
+
+def test_obstacle_curriculum_adds_an_obstacle_when_the_level_is_passed_and_never_lags_the_ramp():
+    from fcca_mj.env import FCCAVecEnv
+    from fcca_mj.metrics import EpisodeMetrics
+    from fcca_mj.train import ObstacleCurriculum
+
+    vec = FCCAVecEnv("complex", n_envs=4, seed=0)
+    vec.task.active_obstacles = 0
+    vec.reset()
+    cur = ObstacleCurriculum(vec, threshold=0.5, window=4, ramp_steps=10**9)
+    cur.num_timesteps = 0
+    cur._on_training_start()
+    n = vec.n_agents
+
+    def finish(successes):  # the first len(successes) envs end an episode with these outcomes
+        dones = np.zeros(vec.num_envs, dtype=bool)
+        infos = [{} for _ in range(vec.num_envs)]
+        for e, ok in enumerate(successes):
+            dones[e * n:(e + 1) * n] = True
+            m = EpisodeMetrics(seed=e, success=ok, collision=not ok, robot_collision=False, obstacle_collision=not ok,
+                               timeout=False, out_of_bounds=False, unstable=False, hazard_incidents=0,
+                               hazard_steps=0, formation_error=0.0, formation_error_sum=0.0,
+                               time_s=1.0 if ok else None, avg_accel=0.0, steps=10)
+            for i in range(n):
+                infos[e * n + i]["episode_metrics"] = m
+        cur.locals = {"dones": dones, "infos": infos}
+        cur._on_step()
+        if successes:
+            vec.task.reset(list(range(len(successes))))
+
+    finish([False, False, True, False])  # 1 of 4 at level 0: stays
+    assert vec.task.active_obstacles == 0
+    finish([True, True, True, True])  # the last 4 episodes: 4 of 4
+    assert vec.task.active_obstacles == 1
+    assert vec.task.episode_obstacles[:4].tolist() == [1, 1, 1, 1]
+    finish([True, True])  # episodes that were still running at level 0 do not judge level 1
+    finish([True, True])
+    assert vec.task.active_obstacles == 1
+    cur.ramp_steps = 700
+    cur.num_timesteps = 400 * n  # 400 of 700 env steps: the ramp puts 4 of 7 obstacles on
+    finish([])
+    assert vec.task.active_obstacles == 4 and not cur.complete
+    cur.num_timesteps = 700 * n
+    finish([])
+    assert vec.task.active_obstacles == 7 and cur.complete
+
+
+def test_a_curriculum_run_ends_on_the_full_scenario_and_resumes_at_its_level(tmp_path):
+    cfg = make_config(scenario="simple", total_steps=4096, eval_every=2048, curriculum="obstacles",
+                      curriculum_steps=3000, **TINY)
+    status = train(cfg, tmp_path / "run", progress=False)
+    assert status["state"] == "finished"
+    rows = (tmp_path / "run" / "train_log.csv").read_text().splitlines()
+    levels = [int(r.split(",")[-1]) for r in rows[1:]]
+    assert levels == sorted(levels) and levels[-1] == 3  # simple has 3 obstacles: all on by the ramp's end
+    state = json.loads((tmp_path / "run" / "checkpoints" / "state.json").read_text())
+    assert state["active_obstacles"] == 3
 
 
 def test_sigterm_checkpoints_and_marks_the_run_interrupted(tmp_path):
