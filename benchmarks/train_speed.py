@@ -1,9 +1,18 @@
-"""End-to-end training throughput and where the time goes (env vs. policy inference vs. PPO updates).
+"""Training throughput at `fcca-mj train`'s default settings, against this machine's compute ceiling.
 
-    python benchmarks/train_speed.py [--iterations 4] [--reward rewards/human] [--n-envs 16] [--batch-size 1024]
+    python benchmarks/train_speed.py [--iterations 8] [--set KEY=VALUE ...] [--out FILE]
 
-Prints JSON: agent_steps_per_s, env_steps_per_s (team decisions) and the share of wall time spent
-in the env's step, in rollout-time policy inference, and in PPO's update epochs.
+End to end: PPO exactly as `fcca-mj train` builds it (same TrainConfig defaults, env, VecNormalize,
+callbacks left out), timed over `--iterations` rollout + update cycles after one warm-up cycle.
+
+Ceiling: the same network's forward + backward + Adam step on minibatches of the same size, the same
+epochs and torch threads, with no env and no SB3 loop around it (inputs taken from a real rollout). It
+is the rate the update could reach if nothing else cost time, so
+
+    ceiling_ratio = agent_steps_per_s x n_epochs / ceiling_sample_passes_per_s
+
+is the share of the machine's compute the whole training loop turns into learning (1.0: the env,
+inference and bookkeeping are free). Prints one JSON object (and writes it to --out).
 """
 
 from __future__ import annotations
@@ -12,65 +21,72 @@ import argparse
 import json
 import time
 
+import numpy as np
 import torch
-from stable_baselines3 import PPO
 from stable_baselines3.common.vec_env import VecNormalize
 
+from fcca_mj.cli import _parse_sets
 from fcca_mj.env import FCCAVecEnv
-from fcca_mj.policy import CTDEPolicy
 from fcca_mj.reward_api import load_reward
 from fcca_mj.scenario import load_scenario
+from fcca_mj.train import build_model, make_config
+
+
+def ceiling(model, n_epochs: int, batch_size: int, seconds: float) -> float:
+    """Sample-passes/s of forward + backward + optimizer step of model's policy on its last rollout."""
+    policy, buf = model.policy, model.rollout_buffer
+    data = next(buf.get(batch_size))  # one real minibatch (SB3 flattens and shuffles the buffer)
+    obs, actions = data.observations, data.actions
+    adv, returns, old_logp = data.advantages, data.returns, data.old_log_prob
+    opt = policy.optimizer
+    passes, t0 = 0, time.perf_counter()
+    while time.perf_counter() - t0 < seconds:
+        for _ in range(n_epochs):
+            values, logp, entropy = policy.evaluate_actions(obs, actions)
+            ratio = torch.exp(logp - old_logp)
+            clip = model.clip_range(1.0)
+            loss = (-torch.min(adv * ratio, adv * torch.clamp(ratio, 1 - clip, 1 + clip)).mean()
+                    + model.vf_coef * ((returns - values.flatten()) ** 2).mean() - model.ent_coef * entropy.mean())
+            opt.zero_grad()
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(policy.parameters(), 0.5)
+            opt.step()
+            passes += len(actions)
+    return passes / (time.perf_counter() - t0)
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--iterations", type=int, default=4, help="PPO iterations (rollout + update)")
-    ap.add_argument("--reward", default="rewards/human")
-    ap.add_argument("--scenario", default="complex")
-    ap.add_argument("--n-envs", type=int, default=16)
-    ap.add_argument("--n-steps", type=int, default=128)
-    ap.add_argument("--batch-size", type=int, default=1024)
-    ap.add_argument("--n-epochs", type=int, default=15)
-    ap.add_argument("--threads", type=int, default=1)
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--iterations", type=int, default=8, help="timed PPO iterations (rollout + update)")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="a TrainConfig field")
+    ap.add_argument("--ceiling-seconds", type=float, default=20.0)
     ap.add_argument("--out", default=None)
     args = ap.parse_args()
-    torch.set_num_threads(args.threads)
+    cfg = make_config(**_parse_sets(args.set))
+    torch.set_num_threads(cfg.torch_threads)
 
-    vec = FCCAVecEnv(load_scenario(args.scenario), n_envs=args.n_envs, reward_fn=load_reward(args.reward), seed=0)
-    timers = {"env": 0.0, "update": 0.0}
-    step_wait = vec.step_wait
-
-    def timed_step_wait():
-        t = time.perf_counter()
-        out = step_wait()
-        timers["env"] += time.perf_counter() - t
-        return out
-
-    vec.step_wait = timed_step_wait
-    env = VecNormalize(vec, norm_obs=False, norm_reward=True)
-    model = PPO(CTDEPolicy, env, n_steps=args.n_steps, batch_size=args.batch_size, n_epochs=args.n_epochs,
-                device="cpu", seed=0)
-    train = model.train
-
-    def timed_train():
-        t = time.perf_counter()
-        train()
-        timers["update"] += time.perf_counter() - t
-
-    model.train = timed_train
-    samples = args.iterations * args.n_steps * vec.num_envs
+    vec = FCCAVecEnv(load_scenario(cfg.scenario), cfg.tier, n_envs=cfg.n_envs, reward_fn=load_reward(cfg.reward),
+                     seed=cfg.seed, team_reward=cfg.team_reward, end_on_collision=cfg.end_on_collision,
+                     action_kind=cfg.action_space)
+    model = build_model(cfg, VecNormalize(vec, norm_obs=False, norm_reward=True, gamma=cfg.gamma))
+    per_iteration = cfg.n_steps * vec.num_envs
+    model.learn(total_timesteps=per_iteration)  # warm-up: allocations, first compile of kernels
     t0 = time.perf_counter()
-    model.learn(total_timesteps=samples)
+    model.learn(total_timesteps=args.iterations * per_iteration, reset_num_timesteps=False)
     wall = time.perf_counter() - t0
-    rollout = wall - timers["update"]
+    agent_steps = args.iterations * per_iteration / wall
+    passes = ceiling(model, cfg.n_epochs, cfg.batch_size, args.ceiling_seconds)
     out = {
-        "agent_steps_per_s": samples / wall,
-        "env_steps_per_s": samples / vec.n_agents / wall,
-        "share_env_step": timers["env"] / wall,
-        "share_policy_inference_and_buffer": (rollout - timers["env"]) / wall,
-        "share_ppo_update": timers["update"] / wall,
+        "env_steps_per_s": agent_steps / vec.n_agents,
+        "agent_steps_per_s": agent_steps,
+        "ceiling_sample_passes_per_s": passes,
+        "ceiling_ratio": agent_steps * cfg.n_epochs / passes,
+        "ceiling_env_steps_per_s": passes / cfg.n_epochs / vec.n_agents,
         "wall_s": wall,
-        "config": vars(args),
+        "settings": {k: getattr(cfg, k) for k in ("encoder", "hidden", "n_envs", "n_steps", "batch_size", "n_epochs",
+                                                 "torch_threads", "scenario", "reward") if hasattr(cfg, k)},
+        "torch": torch.__version__,
+        "numpy": np.__version__,
     }
     text = json.dumps(out, indent=2)
     print(text)

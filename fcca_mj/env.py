@@ -25,6 +25,7 @@ from gymnasium import spaces
 from pettingzoo import ParallelEnv
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
+from fcca_mj.actions import ActionKind, action_space, grid_velocity, stop_inside
 from fcca_mj.metrics import EpisodeMetrics
 from fcca_mj.observe import K_OBSTACLES, OBSTACLE_FEATURES, agent_feature_size, state_size
 from fcca_mj.scenario import ScenarioConfig, load_scenario
@@ -44,7 +45,7 @@ def agent_observation_space(cfg: ScenarioConfig) -> spaces.Dict:
 
 
 def agent_action_space() -> spaces.Box:
-    return spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
+    return action_space("continuous")
 
 
 def _resolve(scenario: str | ScenarioConfig) -> ScenarioConfig:
@@ -149,18 +150,24 @@ class FCCAParallelEnv(ParallelEnv):
 
 
 class FCCAVecEnv(VecEnv):
-    """SB3 VecEnv: slot e * N + i is robot i of environment e. Envs reset themselves when they end."""
+    """SB3 VecEnv: slot e * N + i is robot i of environment e. Envs reset themselves when they end.
+
+    `action_kind="discrete"` takes the paper's grid actions (`fcca_mj.actions`) and turns them into
+    velocities here, with the authors' stop inside the goal tolerance.
+    """
 
     def __init__(self, scenario: str | ScenarioConfig = "complex", tier: str = "planar", n_envs: int = 8,
                  reward_fn: RewardFn | None = None, seed: int | None = None,
-                 episode_seeds: Sequence[int] | None = None, **task_kwargs):
+                 episode_seeds: Sequence[int] | None = None, action_kind: ActionKind = "continuous",
+                 **task_kwargs):
         self.cfg = _resolve(scenario)
         self.task = FCCATask(self.cfg, tier, n_envs=n_envs, reward_fn=reward_fn, seed=seed,
                              episode_seeds=episode_seeds, **task_kwargs)
         self.n_envs = n_envs
         self.n_agents = self.cfg.n_robots
         self.render_mode = None
-        super().__init__(n_envs * self.n_agents, agent_observation_space(self.cfg), agent_action_space())
+        self.action_kind = action_kind
+        super().__init__(n_envs * self.n_agents, agent_observation_space(self.cfg), action_space(action_kind))
         self._actions: np.ndarray | None = None
         self.finished: list[EpisodeMetrics] = []  # metrics of every episode ended so far
         self.component_sums: dict[str, float] = {}
@@ -174,7 +181,11 @@ class FCCAVecEnv(VecEnv):
         return self._flat_obs()
 
     def step_async(self, actions: np.ndarray) -> None:
-        self._actions = np.asarray(actions).reshape(self.n_envs, self.n_agents, 2)
+        actions = np.asarray(actions).reshape(self.n_envs, self.n_agents, 2)
+        if self.action_kind == "discrete":
+            actions = stop_inside(grid_velocity(actions), self.task.last_obs.agent.goal_distance,
+                                  self.cfg.goal_tolerance)
+        self._actions = actions
 
     def step_wait(self):
         rewards, comps, term, trunc, task_infos = self.task.step(self._actions)

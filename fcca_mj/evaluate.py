@@ -40,10 +40,13 @@ def policy_actor(model, deterministic: bool = True) -> Actor:
     the critic's global state depends on it.
     """
     import torch
+    from gymnasium.spaces import MultiDiscrete
 
+    from fcca_mj.actions import grid_velocity, stop_inside
     from fcca_mj.policy import DeterministicActor
 
     actor = DeterministicActor(model.policy) if deterministic else None
+    discrete = isinstance(model.action_space, MultiDiscrete)
 
     def act(task: FCCATask) -> np.ndarray:
         obs = {k: v.reshape(-1, *v.shape[2:]) for k, v in task.policy_obs().items()}
@@ -52,6 +55,9 @@ def policy_actor(model, deterministic: bool = True) -> Actor:
                 actions = actor(*(torch.as_tensor(obs[k]) for k in ("agent", "obstacles", "obstacle_mask"))).numpy()
             else:
                 actions, _ = model.predict(obs, deterministic=False)
+                if discrete:
+                    actions = stop_inside(grid_velocity(actions.reshape(task.n_envs, task.n, 2)),
+                                          task.last_obs.agent.goal_distance, model.policy.stop_radius)
         return actions.reshape(task.n_envs, task.n, 2)
 
     return act

@@ -74,6 +74,9 @@ def imitate(cfg: TrainConfig, out: str | Path, controller: str = "orca-f", margi
             progress: bool = True) -> dict:
     """Fit the actor of `cfg`'s PPO model to `controller` with DAgger; write policy.zip, imitate.json, eval.json."""
     run = Path(out)
+    if cfg.action_space != "continuous":
+        raise ValueError("imitate fits the mean of a continuous action (MSE to the teacher's velocity); "
+                         "action_space 'discrete' has no mean to fit: use action_space=continuous")
     if (run / "policy.zip").exists():
         raise FileExistsError(f"{run} already holds a policy; choose another --out")
     scenario = load_scenario(cfg.scenario)

@@ -26,6 +26,9 @@ from stable_baselines3.common.policies import ActorCriticPolicy
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from torch import nn
 
+from fcca_mj.actions import HEADING_ANGLES, HEADINGS, SPEED_FRACTIONS
+from fcca_mj.observe import GOAL_DISTANCE_FEATURE, NEAR_SCALE
+
 ENCODERS = ("lstm", "deepset", "mlp")
 CRITIC_INPUTS = ("global", "global+local")
 
@@ -130,10 +133,14 @@ class CTDEPolicy(ActorCriticPolicy):
     in success by itself; docs/training.md).
     """
 
-    def __init__(self, observation_space, action_space, lr_schedule, bounded_mean: bool = False, **kwargs):
+    def __init__(self, observation_space, action_space, lr_schedule, bounded_mean: bool = False,
+                 stop_radius: float = 0.3, **kwargs):
         kwargs.setdefault("features_extractor_class", CTDEExtractor)
         kwargs.setdefault("share_features_extractor", True)
+        if bounded_mean and not isinstance(action_space, spaces.Box):
+            raise ValueError("bounded_mean applies to the continuous action space only")
         self.bounded_mean = bounded_mean
+        self.stop_radius = stop_radius  # discrete actions: the goal tolerance inside which a robot stops
         super().__init__(observation_space, action_space, lr_schedule, **kwargs)
 
     def _build(self, lr_schedule) -> None:
@@ -142,7 +149,8 @@ class CTDEPolicy(ActorCriticPolicy):
             self.action_net = nn.Sequential(self.action_net, nn.Tanh())
 
     def _get_constructor_parameters(self) -> dict:
-        return {**super()._get_constructor_parameters(), "bounded_mean": self.bounded_mean}
+        return {**super()._get_constructor_parameters(), "bounded_mean": self.bounded_mean,
+                "stop_radius": self.stop_radius}
 
     def _build_mlp_extractor(self) -> None:
         fx = self.features_extractor
@@ -150,12 +158,29 @@ class CTDEPolicy(ActorCriticPolicy):
 
 
 class DeterministicActor(nn.Module):
-    """The deployable part: local observation -> mean action in [-1, 1] (for ONNX export and deployment)."""
+    """The deployable part: local observation -> velocity command in units of max_speed.
+
+    Continuous policies give their mean action, clipped to [-1, 1]; discrete ones (`fcca_mj.actions`)
+    their most likely heading and speed, mapped to a velocity with the env's tables and zero inside the
+    goal tolerance, so every consumer (evaluation, ONNX export, the robot runner, sim-to-sim) reads one
+    kind of output.
+    """
 
     def __init__(self, policy: CTDEPolicy):
         super().__init__()
         self.trunk = policy.features_extractor.actor
         self.action_net = policy.action_net
+        self.discrete = isinstance(policy.action_space, spaces.MultiDiscrete)
+        if self.discrete:
+            self.register_buffer("angles", torch.as_tensor(HEADING_ANGLES, dtype=torch.float32))
+            self.register_buffer("speeds", torch.as_tensor(SPEED_FRACTIONS, dtype=torch.float32))
+            self.stop_radius = float(policy.stop_radius)
 
     def forward(self, agent: torch.Tensor, obstacles: torch.Tensor, obstacle_mask: torch.Tensor) -> torch.Tensor:
-        return torch.clamp(self.action_net(self.trunk(agent, obstacles, obstacle_mask)), -1.0, 1.0)
+        out = self.action_net(self.trunk(agent, obstacles, obstacle_mask))
+        if not self.discrete:
+            return torch.clamp(out, -1.0, 1.0)
+        angle = self.angles[out[:, :HEADINGS].argmax(dim=-1)]
+        speed = self.speeds[out[:, HEADINGS:].argmax(dim=-1)]
+        moving = agent[:, GOAL_DISTANCE_FEATURE] * NEAR_SCALE >= self.stop_radius
+        return torch.stack([torch.cos(angle), torch.sin(angle)], dim=-1) * (speed * moving).unsqueeze(-1)

@@ -83,6 +83,10 @@ class TrainConfig(BaseModel):
                                     "warm start (e.g. behaviour cloning) a fresh critic's noisy advantages would "
                                     "otherwise undo the copied actor")
     torch_threads: int = Field(1, gt=0)
+    action_space: Literal["continuous", "discrete"] = Field(
+        "continuous", description="'continuous': a velocity in the unit box; 'discrete': the paper's 18 headings x "
+        "5 speeds (0.2-1.0 of max speed, no standing still away from the goal; a robot inside the goal tolerance "
+        "stops), as the authors' MAPPO trains")
     curriculum: Literal["none", "obstacles"] = Field(
         "none", description="'obstacles': start with every obstacle parked in a far corner and activate them one "
         "by one as training succeeds (see ObstacleCurriculum); evaluation always uses the full scenario")
@@ -309,7 +313,9 @@ class ObstacleCurriculum(BaseCallback):
 
 def set_actor_trainable(policy: CTDEPolicy, trainable: bool) -> None:
     """Freeze or thaw the actor (trunk, action head, log std); frozen parameters get no gradient, Adam skips them."""
-    params = [*policy.features_extractor.actor.parameters(), *policy.action_net.parameters(), policy.log_std]
+    params = [*policy.features_extractor.actor.parameters(), *policy.action_net.parameters()]
+    if isinstance(getattr(policy, "log_std", None), torch.nn.Parameter):  # continuous actions only
+        params.append(policy.log_std)
     for p in params:
         p.requires_grad_(trainable)
 
@@ -365,13 +371,17 @@ def load_policy(path: str | Path) -> PPO:
 
 def build_model(cfg: TrainConfig, env, tensorboard_log: str | None = None) -> PPO:
     """The PPO model of a training config (also the one `imitate` fits, so its policy.zip warm-starts `train`)."""
+    policy_kwargs = {"features_extractor_kwargs": {"encoder": cfg.encoder, "critic_input": cfg.critic_input},
+                     "bounded_mean": cfg.bounded_mean}
+    if cfg.action_space == "continuous":
+        policy_kwargs["log_std_init"] = cfg.log_std_init
+    else:
+        policy_kwargs["stop_radius"] = load_scenario(cfg.scenario).goal_tolerance
     return PPO(CTDEPolicy, env, learning_rate=cfg.learning_rate, n_steps=cfg.n_steps,
                batch_size=cfg.batch_size, n_epochs=cfg.n_epochs, gamma=cfg.gamma, gae_lambda=cfg.gae_lambda,
                clip_range=cfg.clip_range, ent_coef=cfg.ent_coef, max_grad_norm=cfg.max_grad_norm,
-               target_kl=cfg.target_kl, policy_kwargs={"features_extractor_kwargs": {"encoder": cfg.encoder,
-                                                                       "critic_input": cfg.critic_input},
-                              "log_std_init": cfg.log_std_init, "bounded_mean": cfg.bounded_mean},
-               tensorboard_log=tensorboard_log, seed=cfg.seed, device="cpu", verbose=0)
+               target_kl=cfg.target_kl, policy_kwargs=policy_kwargs, tensorboard_log=tensorboard_log,
+               seed=cfg.seed, device="cpu", verbose=0)
 
 
 def train(cfg: TrainConfig, out: str | Path, resume: bool = False, progress: bool = True) -> dict:
@@ -397,7 +407,7 @@ def _train(cfg: TrainConfig, run: Path, scenario, reward_fn, resume: bool, progr
     torch.set_num_threads(cfg.torch_threads)
 
     vec = FCCAVecEnv(scenario, cfg.tier, n_envs=cfg.n_envs, reward_fn=reward_fn, seed=cfg.seed,
-                     team_reward=cfg.team_reward, end_on_collision=cfg.end_on_collision)
+                     team_reward=cfg.team_reward, end_on_collision=cfg.end_on_collision, action_kind=cfg.action_space)
     state = None
     if cfg.curriculum == "obstacles":
         vec.task.active_obstacles = 0

@@ -201,3 +201,27 @@ def test_leaving_the_arena_is_a_collision():
     assert term[0] and info[0]["out_of_bounds"] and ev.collision[0, 0] and not ev.collision[0, 1]
     m = task.episode_metrics(0, True, False)
     assert m.out_of_bounds and m.collision and not m.success
+
+
+def test_discrete_actions_move_at_the_grid_speed_and_stop_inside_the_goal_tolerance():
+    from fcca_mj.actions import HEADINGS, SPEEDS, grid_velocity
+
+    v = grid_velocity(np.array([[0, SPEEDS - 1], [HEADINGS // 2, 0], [3, 2]]))  # 0, 180 and 60 degrees
+    np.testing.assert_allclose(v, [[1.0, 0.0], [-0.2, 0.0], [0.3, 0.6 * np.sqrt(3) / 2]], atol=1e-12)
+    vec = FCCAVecEnv("open", n_envs=2, seed=0, action_kind="discrete")
+    assert vec.action_space.nvec.tolist() == [HEADINGS, SPEEDS]
+    vec.reset()
+    start = vec.task.sim.robot_pos().copy()
+    east_slow = np.tile([0, 0], (vec.num_envs, 1))  # heading 0 (+x), the slowest speed 0.25 m/s
+    for _ in range(10):
+        vec.step(east_slow)
+    moved = vec.task.sim.robot_pos() - start
+    assert (moved[..., 0] > 0.15).all() and (np.abs(moved[..., 1]) < 0.05).all()  # ~0.25 m/s for 1 s
+    # a robot inside its goal tolerance stops whatever it is told
+    vec.task.sim.reset([0], [vec.task.episodes[0]])
+    pos = vec.task.sim.robot_pos()[0]
+    vec.task.last_obs.agent.goal_distance.flags.writeable = True
+    vec.task.last_obs.agent.goal_distance[0] = [0.1, 5.0, 5.0]
+    vec.step(np.tile([0, SPEEDS - 1], (vec.num_envs, 1)))
+    after = vec.task.sim.robot_pos()[0]
+    assert np.linalg.norm(after[0] - pos[0]) < 1e-4 < 5e-3 < np.linalg.norm(after[1] - pos[1])  # accel-limited

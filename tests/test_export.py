@@ -200,3 +200,29 @@ def test_export_of_the_from_scratch_options_keeps_parity(tmp_path):
     build_model(cfg, FCCAVecEnv("simple", n_envs=1)).save(tmp_path / "policy.zip")
     report = export_onnx(tmp_path / "policy.zip", tmp_path / "a.onnx", n_random=64, n_rollout=10, latency_runs=5)
     assert report["parity_passed"] and report["max_abs_diff"] < 1e-4
+
+
+def test_export_of_a_discrete_policy_gives_the_grid_velocity_and_stops_at_the_goal(tmp_path):
+    """The paper's 18 x 5 actions: the exported actor outputs the most likely cell's velocity, 0 at the goal."""
+    import torch
+
+    from fcca_mj.actions import SPEED_FRACTIONS
+    from fcca_mj.env import FCCAVecEnv
+    from fcca_mj.export import export_onnx
+    from fcca_mj.observe import GOAL_DISTANCE_FEATURE, NEAR_SCALE
+    from fcca_mj.policy import DeterministicActor
+    from fcca_mj.train import build_model, make_config
+
+    cfg = make_config(scenario="simple", encoder="deepset", action_space="discrete")
+    model = build_model(cfg, FCCAVecEnv("simple", n_envs=1, action_kind="discrete"))
+    model.save(tmp_path / "policy.zip")
+    report = export_onnx(tmp_path / "policy.zip", tmp_path / "a.onnx", n_random=64, n_rollout=10, latency_runs=5)
+    assert report["parity_passed"] and report["max_abs_diff"] < 1e-4
+    net = DeterministicActor(model.policy)
+    obs = {k: torch.as_tensor(v) for k, v in FCCAVecEnv("simple", n_envs=4).reset().items()}
+    far = net(obs["agent"], obs["obstacles"], obs["obstacle_mask"])
+    speeds = torch.as_tensor(SPEED_FRACTIONS, dtype=torch.float32)
+    assert ((far.norm(dim=-1)[:, None] - speeds[None]).abs().min(dim=1).values < 1e-5).all()  # a grid speed each
+    near = obs["agent"].clone()
+    near[:, GOAL_DISTANCE_FEATURE] = 0.2 / NEAR_SCALE  # inside the 0.3 m tolerance
+    assert (net(near, obs["obstacles"], obs["obstacle_mask"]) == 0).all()
