@@ -1,6 +1,12 @@
-"""Evaluation curves of training runs (success, collision rate, formation error vs. env steps) from train_log.csv.
+"""Evaluation curves of training runs (success, collisions, formation error vs. env steps) from train_log.csv.
 
-    python benchmarks/training_curves.py runs/human_complex runs/paper_llm_complex --out docs/img/training.png
+    python benchmarks/training_curves.py human=runs/h_s0,runs/h_s1,runs/h_s2 goal_only=runs/g_s0,... \
+        --out docs/img/from_scratch_curves.png
+
+Each argument is NAME=RUN[,RUN...]: the runs of one recipe over several training seeds. The curve is
+their mean at each evaluation and the band their min-max (a single run draws a plain line). The
+in-training evaluation uses 20 episodes by default (deterministic actor, the full scenario), so one
+point moves by 5 points per episode; the band shows how much the seed matters.
 """
 
 from __future__ import annotations
@@ -10,43 +16,57 @@ import csv
 from pathlib import Path
 
 import matplotlib
+import numpy as np
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
+COLUMNS = ("eval_success", "eval_collision", "eval_formation")
+TITLES = ("evaluation success rate", "evaluation collision rate", "formation error (mean f)")
 
-def read_log(run: Path) -> dict[str, list[float]]:
+
+def read_log(run: Path) -> dict[str, np.ndarray]:
     rows = list(csv.DictReader(open(run / "train_log.csv")))
-    return {k: [float(r[k]) if r[k] not in ("", None) else float("nan") for r in rows]
-            for k in ("env_steps", "eval_success", "eval_collision", "eval_formation")}
+    return {k: np.array([float(r[k]) if r.get(k) not in ("", None) else np.nan for r in rows])
+            for k in ("env_steps", *COLUMNS)}
+
+
+def group(runs: list[Path]) -> dict[str, np.ndarray]:
+    """The runs' logs on their common evaluation steps (the shortest run bounds the curve)."""
+    logs = [read_log(r) for r in runs]
+    n = min(len(log["env_steps"]) for log in logs)
+    return {k: np.stack([log[k][:n] for log in logs]) for k in logs[0]}
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser()
-    ap.add_argument("runs", nargs="+", help="run directories, optionally NAME=DIR for the legend")
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("groups", nargs="+", help="NAME=RUN[,RUN...] (training seeds of one recipe)")
     ap.add_argument("--out", default="training.png")
     args = ap.parse_args()
-    fig, (a, b, c) = plt.subplots(1, 3, figsize=(14, 3.8))
-    for item in args.runs:
-        name, _, run = item.rpartition("=")
-        log = read_log(Path(run))
-        name = name or Path(run).name
-        steps = [s / 1e3 for s in log["env_steps"]]
-        a.plot(steps, log["eval_success"], marker="o", label=name)
-        b.plot(steps, log["eval_collision"], marker="o", label=name)
-        c.plot(steps, log["eval_formation"], marker="o", label=name)
-    for ax, title in ((a, "evaluation success rate"), (b, "evaluation collision rate")):
+    fig, axes = plt.subplots(1, 3, figsize=(14, 3.8))
+    for item in args.groups:
+        name, _, runs = item.rpartition("=")
+        paths = [Path(r) for r in runs.split(",")]
+        g = group(paths)
+        steps = g["env_steps"][0] / 1e3
+        label = f"{name or paths[0].name} ({len(paths)} seed{'s' if len(paths) > 1 else ''})"
+        for ax, col in zip(axes, COLUMNS):
+            mean = np.nanmean(g[col], axis=0)
+            line, = ax.plot(steps, mean, marker="o", markersize=3, label=label)
+            if len(paths) > 1:
+                ax.fill_between(steps, np.nanmin(g[col], axis=0), np.nanmax(g[col], axis=0), alpha=0.2,
+                                color=line.get_color(), linewidth=0)
+    for ax, title in zip(axes, TITLES):
         ax.set_xlabel("environment steps [k]")
         ax.set_title(title)
-        ax.set_ylim(-0.05, 1.05)
-    for ax in (a, b, c):
         ax.grid(alpha=0.3)
-    c.set_xlabel("environment steps [k]")
-    c.set_title("formation error (mean f)")
-    a.legend(fontsize=7)
+    for ax in axes[:2]:
+        ax.set_ylim(-0.05, 1.05)
+    axes[0].legend(fontsize=7, title="line: mean, band: min-max", title_fontsize=7)
     fig.tight_layout()
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(args.out, dpi=110)
+    print(f"wrote {args.out}")
 
 
 if __name__ == "__main__":
