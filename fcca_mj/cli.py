@@ -175,6 +175,9 @@ TUNE_OPTIONS = ("run", "designer", "model", "base_url", "replay_from", "max_atte
                 "runs_root")
 
 
+EXIT_WAITING = 3  # `tune --designer manual`: a request is written out and waits for its reply
+
+
 def cmd_tune(args) -> int:
     from fcca_mj.designers import DesignerError
     from fcca_mj.tune import TuneError, make_tune_config, resume_config, tune
@@ -192,15 +195,15 @@ def cmd_tune(args) -> int:
             if path.resolve().name != cfg.run:
                 raise CLIError(f"--resume {path}: the directory is named {path.resolve().name!r} but its run.json "
                                f"is run {cfg.run!r}; rename it back")
-            tune(cfg, root=path.resolve().parent, resume=True)
+            run = tune(cfg, root=path.resolve().parent, resume=True)
         else:
             if not args.run:
                 raise CLIError("--run NAME is required (or --resume rewards/<run> to continue one)")
             cfg = make_tune_config(**{k: v for k, v in options.items() if v is not None})
-            tune(cfg, root=args.root)
+            run = tune(cfg, root=args.root)
     except (TuneError, DesignerError) as err:
         raise CLIError(str(err)) from None
-    return 0
+    return EXIT_WAITING if run["state"] == "waiting" else 0
 
 
 def cmd_report(args) -> int:
@@ -353,14 +356,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=cmd_imitate)
 
-    p = sub.add_parser("tune", help="the LLM reward-design loop (Algorithms 1 and 2), K candidates per iteration")
-    p.add_argument("--designer", default=None, choices=["scripted", "anthropic", "openai", "replay"],
-                   help="who writes the rewards (default: scripted, the offline non-LLM baseline)")
+    p = sub.add_parser("tune", help="the LLM reward-design loop (Algorithms 1 and 2), K candidates per iteration",
+                       epilog=f"exit status: 0 done; 2 bad input or a run that cannot go on; {EXIT_WAITING} waiting "
+                              "(--designer manual): the requests are written out as prompt.md, save each reply "
+                              "beside it as response.md and continue with --resume (docs/tuning.md)")
+    p.add_argument("--designer", default=None, choices=["scripted", "anthropic", "openai", "replay", "manual"],
+                   help="who writes the rewards (default: scripted, the offline non-LLM baseline; manual: you "
+                        "paste each prompt into a chat LLM and save its reply)")
     p.add_argument("--run", default=None, help="run name: rewards/<run>/ (and runs/<run>/ for training dirs)")
     p.add_argument("--iterations", type=int, default=None, help="total iterations, both phases (default 5)")
     p.add_argument("--candidates", type=int, default=None, help="K reward candidates per iteration (default 1)")
     p.add_argument("--total-steps", type=int, default=None, help="environment-step budget per candidate")
-    p.add_argument("--model", default=None, help="LLM model (default: $FCCA_MODEL or the designer's default)")
+    p.add_argument("--model", default=None, help="LLM model (default: $FCCA_MODEL or the designer's default); "
+                                                  "manual: a free-text label of the chat LLM, stored in run.json")
     p.add_argument("--base-url", default=None, help="API base URL (openai: e.g. http://localhost:8000/v1)")
     p.add_argument("--replay-from", default=None, help="replay designer: a stored run directory")
     p.add_argument("--max-attempts", type=int, default=None, help="design attempts per candidate (default 3)")

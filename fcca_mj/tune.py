@@ -24,6 +24,7 @@ Ray); the chosen one is the best by `SELECTION_ORDER` (metrics only, never rewar
 Storage (a version is never edited in place):
 
     rewards/<run>/run.json                     config, designer, seeds, chosen per iteration, state
+                                               (running | waiting | finished | failed)
     rewards/<run>/iter_<k>/iteration.json      the iteration's record; written last: iteration complete
     rewards/<run>/iter_<k>/cand_<j>/           reward.py, eval.json, components.json, result.json,
                                                prompt.md, response.md, attempt_<a>/..., attempts.json,
@@ -35,6 +36,10 @@ once its `result.json` and `done` marker are written, so `cand_<j>` exists only 
 is written through a temporary file and a rename. `resume` skips complete iterations and candidates,
 reuses a finished design step (`design.json`), resumes a training run from its checkpoint, and redoes
 everything else; the loop always ends after `iterations` iterations.
+
+The `manual` designer writes each request into `iter_<k>/.cand_<j>.partial/attempt_<a>/prompt.md`
+and, when no `response.md` is there yet, the run stops with state "waiting" before anything of
+that iteration trains; `resume` reads the saved replies back and goes on.
 """
 
 from __future__ import annotations
@@ -63,7 +68,7 @@ from fcca_mj.train import TrainError, copy_policy, load_policy, make_config, tra
 
 RUN_SCHEMA = "fcca-mj/tune-run/v1"
 ITERATION_SCHEMA = "fcca-mj/tune-iteration/v1"
-DESIGNER_NAMES = ("scripted", "anthropic", "openai", "replay")
+DESIGNER_NAMES = ("scripted", "anthropic", "openai", "replay", "manual")
 # keys of TrainConfig that the loop sets itself (not allowed in train_overrides)
 LOOP_KEYS = frozenset({"reward", "scenario", "tier", "total_steps", "seed", "init_from"})
 _RUN_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]*$")
@@ -80,8 +85,9 @@ class TuneConfig(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
     run: str = Field(..., description="run name: rewards/<run>/ and runs/<run>/")
-    designer: Literal["scripted", "anthropic", "openai", "replay"] = "scripted"
-    model: str | None = Field(None, description="LLM model name (anthropic, openai); default from FCCA_MODEL")
+    designer: Literal["scripted", "anthropic", "openai", "replay", "manual"] = "scripted"
+    model: str | None = Field(None, description="LLM model name (anthropic, openai; default from FCCA_MODEL), or "
+                              "manual: a free-text label of the chat LLM the replies come from")
     base_url: str | None = Field(None, description="API base URL (openai: e.g. a local vLLM server)")
     replay_from: str | None = Field(None, description="replay designer: the stored run directory")
     max_attempts: int = Field(3, gt=0, description="design attempts per candidate (errors are fed back)")
@@ -443,10 +449,12 @@ def choose(results: list[dict]) -> int | None:
 
 
 # --- 6. the design step (main process) --------------------------------------------------------------------------
-def build_designer(cfg: TuneConfig):
+def build_designer(cfg: TuneConfig, run_dir: Path):
     """The designer, built before anything else so a missing key or server fails before any training."""
     from fcca_mj.designers import make_designer
 
+    if cfg.designer == "manual":  # its prompts and the saved replies live in each candidate's staging dir
+        return make_designer("manual", step_dir=lambda k, j: staging_dir(run_dir, k, j), model=cfg.model)
     if cfg.designer == "scripted":
         return make_designer("scripted", seed=cfg.seed)
     if cfg.designer == "replay":
@@ -534,7 +542,8 @@ def best_record(records: list[dict]) -> dict | None:
 
 
 def write_run_json(run_dir: Path, cfg: TuneConfig, designer, records: list[dict], state: str, created: str,
-                   error: str | None = None) -> None:
+                   error: str | None = None, waiting: list[dict] | None = None) -> None:
+    """run.json; `waiting` (state "waiting"): the manual designer's requests that have no reply yet."""
     from fcca_mj.metrics import git_revision
 
     best = best_record(records)
@@ -547,6 +556,7 @@ def write_run_json(run_dir: Path, cfg: TuneConfig, designer, records: list[dict]
         "chosen": [{"iteration": r["iteration"], "phase": r["phase"], "scenario": r["scenario"],
                     "candidate": r["chosen"]} for r in records],
         "best": None if best is None else {"iteration": best["iteration"], "candidate": best["chosen"]},
+        "waiting": waiting or [],
         "created": created, "updated": time.strftime("%Y-%m-%dT%H:%M:%S"), "git_revision": git_revision()})
 
 
@@ -567,7 +577,7 @@ def format_row(rec: dict) -> str:
 
 def tune(cfg: TuneConfig, root: str | Path | None = None, resume: bool = False, log=print) -> dict:
     """Run (or resume) a tuning run; returns the final run.json. Raises TuneError for bad input."""
-    from fcca_mj.designers import ReplayExhausted
+    from fcca_mj.designers import AwaitingReply, ReplayExhausted
     from fcca_mj.scenario import load_scenario
 
     run_dir = rewards_root(root) / cfg.run
@@ -588,7 +598,7 @@ def tune(cfg: TuneConfig, root: str | Path | None = None, resume: bool = False, 
             resolve_policy(cfg.start_policy)
         except TrainError as err:
             raise TuneError(f"start_policy: {err}") from None
-    designer = build_designer(cfg)
+    designer = build_designer(cfg, run_dir)
     if resume:
         created = read_json(run_dir / "run.json").get("created", "")
     else:
@@ -614,6 +624,8 @@ def tune(cfg: TuneConfig, root: str | Path | None = None, resume: bool = False, 
         + " > ".join(n for n, _ in SELECTION_ORDER))
     log(HEADER)
     with RunLock(run_dir, TuneError), CandidateRunner(cfg) as runner:
+        if resume:  # e.g. no longer "waiting" once the replies are there
+            write_run_json(run_dir, cfg, designer, load_run(run_dir)[1], "running", created)
         for k in range(cfg.iterations):
             idir = iter_dir(run_dir, k)
             if (idir / "iteration.json").exists():  # complete: skip
@@ -651,15 +663,17 @@ def tune(cfg: TuneConfig, root: str | Path | None = None, resume: bool = False, 
                             "tier": cfg.tier, "total_steps": cfg.total_steps,
                             "seed": cfg.seed + k, "init_from": init_from}
             team_reward = make_config(**train_kwargs).team_reward
-            jobs = []
+            jobs, waiting = [], []
             for j in range(n_cand):
                 final, staging = cand_dir(run_dir, k, j), staging_dir(run_dir, k, j)
                 if is_complete(final):
                     continue
                 if final.exists():  # a cand dir without its marker cannot come from this code; keep it, redo
                     move_aside(final)
-                if staging.exists() and not (staging / "design.json").exists():
-                    shutil.rmtree(staging)  # an interrupted design step: nothing in it is a version yet
+                # an interrupted design step: nothing in it is a version yet; but a manual one holds the
+                # requests and the replies the person saved, and asking again reads them back
+                if staging.exists() and not (staging / "design.json").exists() and designer.name != "manual":
+                    shutil.rmtree(staging)
                 staging.mkdir(parents=True, exist_ok=True)
                 if not (staging / "design.json").exists():
                     try:
@@ -671,6 +685,10 @@ def tune(cfg: TuneConfig, root: str | Path | None = None, resume: bool = False, 
                     except ReplayExhausted as err:
                         write_run_json(run_dir, cfg, designer, records, "failed", created, error=str(err))
                         raise TuneError(str(err)) from None
+                    except AwaitingReply as err:  # the other candidates' requests are written out too
+                        waiting.append({"iteration": k, "candidate": j, "prompt": str(err.prompt),
+                                        "response": str(err.response)})
+                        continue
                 tdir = train_root / f"iter_{k}" / f"cand_{j}"
                 jobs.append({"iteration": k, "candidate": j, "phase": phase, "scenario": scenario_name,
                              "staging": str(staging), "final": str(final), "label": f"ppo:{cfg.run}/iter_{k}/cand_{j}",
@@ -680,6 +698,10 @@ def tune(cfg: TuneConfig, root: str | Path | None = None, resume: bool = False, 
                                       "extra": {"run": cfg.run, "iteration": k, "candidate": j, "phase": phase,
                                                 "designer": designer.name, "model": designer.model,
                                                 "reward": f"{cfg.run}/iter_{k}/cand_{j}/reward.py"}}})
+            if waiting:  # nothing trains before every candidate of the iteration has its reward
+                write_run_json(run_dir, cfg, designer, records, "waiting", created, waiting=waiting)
+                log(waiting_message(run_dir, waiting))
+                return read_json(run_dir / "run.json")
             for res in runner.run(jobs):
                 m = res.get("metrics") or {}
                 log(f"  iter {k} cand {res['candidate']}: {res['state']}"
@@ -718,6 +740,14 @@ def tune(cfg: TuneConfig, root: str | Path | None = None, resume: bool = False, 
         log(f"best version: iter_{best['iteration']}/cand_{best['chosen']} "
             f"(success {best['metrics']['success_rate']:.2f} on {best['scenario']})")
     return read_json(run_dir / "run.json")
+
+
+def waiting_message(run_dir: Path, waiting: list[dict]) -> str:
+    """One message: where each request is, where its reply goes, and how to go on."""
+    pairs = "\n".join(f"  {w['prompt']}\n    -> {w['response']}" for w in waiting)
+    return (f"waiting for {len(waiting)} repl{'y' if len(waiting) == 1 else 'ies'}: paste each prompt.md into your "
+            f"chat LLM (a new chat for each candidate) and save its reply verbatim as the response.md beside it:\n"
+            f"{pairs}\nthen continue with: fcca-mj tune --resume {run_dir}")
 
 
 def load_run(run_dir: str | Path) -> tuple[dict, list[dict]]:

@@ -64,6 +64,15 @@ class ReplayExhausted(DesignerError):
         super().__init__(message, kind="config")
 
 
+class AwaitingReply(DesignerError):
+    """The manual designer wrote a request and has no reply to it yet. Not swallowed by `design_reward`:
+    the tuning loop records the run as waiting, and `--resume` asks again once `response` exists."""
+
+    def __init__(self, prompt: Path, response: Path):
+        super().__init__(f"waiting for the reply to {prompt}: save it as {response}", kind="config")
+        self.prompt, self.response = Path(prompt), Path(response)
+
+
 @dataclass
 class DesignRequest:
     stage: str  # "initial" | "feedback" | "execution_error"
@@ -211,8 +220,9 @@ def design_reward(designer: Designer, request: DesignRequest, max_attempts: int 
     refusal, cut off) the reply and `prompts/execution_error.md` with the error are
     appended to the messages and the designer is asked again. On an API failure or
     timeout (after the SDK's own retries) there is no reply to correct: the same
-    messages are sent again. Only `ReplayExhausted` propagates (a reproduction
-    cannot go on without its stored replies); everything else is recorded.
+    messages are sent again. Only `ReplayExhausted` (a reproduction cannot go
+    on without its stored replies) and `AwaitingReply` (the manual designer has
+    no reply yet) propagate; everything else is recorded.
     `on_attempt` is called after every attempt (e.g. to store it at once).
     """
     from fcca_mj.prompts import execution_error_prompt
@@ -232,7 +242,7 @@ def design_reward(designer: Designer, request: DesignRequest, max_attempts: int 
         reply, fn = None, None
         try:
             reply = designer.design(req)
-        except ReplayExhausted:
+        except (ReplayExhausted, AwaitingReply):
             raise
         except Exception as err:  # API failure after retries, timeout, or a designer bug: never fatal here
             if isinstance(err, DesignerError):
@@ -345,11 +355,12 @@ DESIGNERS = {
     "openai": ("fcca_mj.designers.openai_designer", "OpenAIDesigner"),
     "scripted": ("fcca_mj.designers.scripted", "ScriptedDesigner"),
     "replay": ("fcca_mj.designers.replay", "ReplayDesigner"),
+    "manual": ("fcca_mj.designers.manual", "ManualDesigner"),
 }
 
 
 def make_designer(name: str, **kwargs) -> Designer:
-    """Build a designer by name: "anthropic" | "openai" | "scripted" | "replay". Unknown options are an error."""
+    """Build a designer by name: "anthropic" | "openai" | "scripted" | "replay" | "manual". Unknown options are an error."""
     import importlib
 
     if name not in DESIGNERS:
