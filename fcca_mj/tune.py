@@ -419,13 +419,34 @@ def execute(jobs: list[dict], cfg: TuneConfig) -> list[dict]:
 
 
 # --- 5. selection: metrics, never reward magnitude --------------------------------------------------------------
+# Every candidate is evaluated on the same episodes (evaluation seed = the run's seed), so their success rates
+# differ by what the policies do, not by the episodes drawn; what is left is the sampling error of a rate on
+# eval_episodes episodes, which the Wilson interval bounds.
+SUCCESS_BOUND = "success_rate_wilson_lower"  # the 95 % Wilson lower bound of success_rate on the eval episodes
 SELECTION_ORDER = (
-    ("success_rate", "higher"),
+    (SUCCESS_BOUND, "higher"),
     ("collision_rate", "lower"),
     ("formation_error", "lower"),
     ("avg_time_s", "lower"),
     ("hazard_incidents", "lower"),  # a final tie-break, then the lower candidate index
 )
+
+
+def success_interval(metrics: dict) -> dict:
+    """The success rate of an evaluation with its episode count and 95 % Wilson interval."""
+    from fcca_mj.confidence import wilson_interval
+
+    p, n = metrics.get("success_rate"), metrics.get("episodes")
+    if p is None:
+        return {"success": None, "episodes": n, "wilson_lower": None, "wilson_upper": None}
+    if not n:  # no episode count recorded: only the rate itself is known
+        return {"success": p, "episodes": n, "wilson_lower": p, "wilson_upper": p}
+    lower, upper = wilson_interval(round(p * n), int(n))
+    return {"success": p, "episodes": n, "wilson_lower": lower, "wilson_upper": upper}
+
+
+def _ranked(metrics: dict, name: str):
+    return success_interval(metrics)["wilson_lower"] if name == SUCCESS_BOUND else metrics.get(name)
 
 
 def selection_key(result: dict) -> tuple:
@@ -436,7 +457,7 @@ def selection_key(result: dict) -> tuple:
         return (1,) + (math.inf,) * len(SELECTION_ORDER) + (result.get("candidate", 0),)
     key = []
     for name, better in SELECTION_ORDER:
-        v = m.get(name)
+        v = _ranked(m, name)
         v = math.inf if v is None or not math.isfinite(float(v)) else float(v)
         key.append(-v if (better == "higher" and v != math.inf) else v)
     return (0, *key, result.get("candidate", 0))
@@ -446,6 +467,34 @@ def choose(results: list[dict]) -> int | None:
     """The candidate index of the best trained result, None if every candidate failed."""
     ok = [r for r in results if r.get("state") == "finished" and r.get("metrics")]
     return min(ok, key=selection_key)["candidate"] if ok else None
+
+
+def selection_reason(results: list[dict]) -> str:
+    """One line: why the chosen candidate won against the runner-up, and whether beyond chance."""
+    ok = sorted((r for r in results if r.get("state") == "finished" and r.get("metrics")), key=selection_key)
+    if not ok:
+        return "every candidate failed"
+    win, name = ok[0], f"cand_{ok[0]['candidate']}"
+    if len(ok) == 1:
+        return f"{name}: the only trained candidate" + (f" of {len(results)}" if len(results) > 1 else "")
+    other, other_name = ok[1], f"cand_{ok[1]['candidate']}"
+    a, b = success_interval(win["metrics"]), success_interval(other["metrics"])
+    if a["wilson_lower"] is not None and b["wilson_upper"] is not None and a["wilson_lower"] > b["wilson_upper"]:
+        return (f"{name}: Wilson lower bound {a['wilson_lower']:.2f} > upper bound {b['wilson_upper']:.2f} of "
+                f"{other_name}: better beyond chance (95 %)")
+    span = lambda i: "[-]" if i["wilson_lower"] is None else f"[{i['wilson_lower']:.2f}, {i['wilson_upper']:.2f}]"  # noqa: E731
+    head = f"intervals overlap ({name} {span(a)}, {other_name} {span(b)} on {a['episodes']} episodes)"
+    key_a, key_b = selection_key(win), selection_key(other)
+    for i, (metric, better) in enumerate(SELECTION_ORDER, start=1):
+        if key_a[i] != key_b[i]:
+            if metric == SUCCESS_BOUND:
+                return (f"{head}: chosen by the higher Wilson lower bound {a['wilson_lower']:.2f} > "
+                        f"{b['wilson_lower']:.2f}; the difference may be chance")
+            va, vb = win["metrics"].get(metric), other["metrics"].get(metric)
+            show = lambda v: "none" if v is None else f"{v:.3g}"  # noqa: E731
+            return (f"{head}: equal success, chosen by {metric} {show(va)} {'<' if better == 'lower' else '>'} "
+                    f"{show(vb)} of {other_name}")
+    return f"{head}: a full tie with {other_name}, chosen by the lower candidate index"
 
 
 # --- 6. the design step (main process) --------------------------------------------------------------------------
@@ -707,16 +756,17 @@ def tune(cfg: TuneConfig, root: str | Path | None = None, resume: bool = False, 
                 log(f"  iter {k} cand {res['candidate']}: {res['state']}"
                     + (f", success {m['success_rate']:.2f}" if m else f" ({res.get('error')})"))
             results = [read_json(cand_dir(run_dir, k, j) / "result.json") for j in range(n_cand)]
-            chosen = choose(results)
+            chosen, reason = choose(results), selection_reason(results)
             rec = {"schema": ITERATION_SCHEMA, "iteration": k, "phase": phase, "scenario": scenario_name,
                    "train_scenario": train_scenario,
                    "chosen": chosen, "base": None if base is None else {"iteration": base["iteration"],
                                                                        "candidate": base["chosen"]},
                    "init_from": init_from, "transfer": transfer, "train_seed": cfg.seed + k, "eval_seed": cfg.seed,
                    "candidates": [{"candidate": r["candidate"], "state": r["state"], "error": r["error"],
-                                   "metrics": r["metrics"],
+                                   "metrics": r["metrics"], **success_interval(r["metrics"] or {}),
                                    "key": [None if isinstance(x, float) and math.isinf(x) else x
                                            for x in selection_key(r)]} for r in results],
+                   "selection_reason": reason,
                    "metrics": None, "components": None, "reward_source": None, "reward_sha256": None}
             if chosen is not None:
                 cdir = cand_dir(run_dir, k, chosen)
@@ -730,6 +780,7 @@ def tune(cfg: TuneConfig, root: str | Path | None = None, resume: bool = False, 
                 log(f"  iter {k}: every candidate failed; " + (
                     f"the best version so far stays iter_{base['iteration']}/cand_{base['chosen']}" if base else
                     "no version yet: the next iteration asks the initial request again"))
+            log(f"  iter {k} selection: {reason}")
             write_json_atomic(idir / "iteration.json", rec)  # the iteration is complete from here on
             records.append(rec)
             write_run_json(run_dir, cfg, designer, records, "running", created)

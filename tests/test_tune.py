@@ -14,7 +14,8 @@ import fcca_mj.tune as tune_mod
 from fake_llm_server import FakeLLMServer, reply
 from fcca_mj import cli
 from fcca_mj.metrics import validate_report
-from fcca_mj.tune import TuneError, choose, load_run, make_tune_config, resume_config, selection_key, tune
+from fcca_mj.tune import (TuneError, choose, load_run, make_tune_config, resume_config, selection_key,
+                          selection_reason, success_interval, tune)
 
 # tiny PPO: a few hundred env steps per candidate, no periodic evaluation unless asked
 TINY = {"n_envs": 4, "n_steps": 32, "batch_size": 64, "n_epochs": 2, "eval_every": 10**6, "eval_episodes": 2,
@@ -126,6 +127,16 @@ def test_kill_mid_iteration_then_resume(tmp_path, monkeypatch):
     assert (run_dir / "iter_1/cand_0/done").stat().st_mtime_ns == done0
     assert (run_dir / "iter_1/cand_1/reward.py").read_text() == design_before  # the stored design was reused
     check_run_dir(run_dir, iterations=2, candidates=2)
+    rec = json.loads((run_dir / "iter_1/iteration.json").read_text())
+    for c in rec["candidates"]:
+        assert c["episodes"] == 2 and c["success"] == c["metrics"]["success_rate"]
+        assert 0 <= c["wilson_lower"] <= c["success"] <= c["wilson_upper"] <= 1
+    assert rec["selection_reason"] == selection_reason([json.loads((run_dir / f"iter_1/cand_{j}/result.json")
+                                                                   .read_text()) for j in (0, 1)])
+    assert rec["selection_reason"].startswith("intervals overlap")  # 2 episodes tell nothing apart
+    # every candidate is selected on the same episodes (the run's evaluation seed, one count)
+    evals = [json.loads((run_dir / f"iter_1/cand_{j}/eval.json").read_text()) for j in (0, 1)]
+    assert evals[0]["seeds"] == evals[1]["seeds"] == [0] and evals[0]["episodes"] == evals[1]["episodes"] == 2
 
 
 def test_failed_training_is_recorded_and_best_kept(tmp_path, monkeypatch):
@@ -161,6 +172,38 @@ def test_selection_prefers_success_over_reward():
     assert choose([res(0, 0.9, state="failed"), res(1, 0.0)]) == 1
     assert choose([res(0, 0.9, state="failed")]) is None
     assert selection_key(res(0, 1.0)) < selection_key(res(1, 0.0))
+
+
+def result(j, successes, episodes, collision=0.0, state="finished"):
+    return {"candidate": j, "state": state,
+            "metrics": {"success_rate": successes / episodes, "episodes": episodes, "collision_rate": collision,
+                        "formation_error": 0.1, "avg_time_s": 20.0, "hazard_incidents": 0.0}}
+
+
+def test_selection_ranks_by_the_wilson_lower_bound():
+    # on the same episodes the bound ranks as the rate does ...
+    assert choose([result(0, 16, 20), result(1, 17, 20)]) == 1
+    # ... but a rate on few episodes is not trusted like one on many: 2/2 has lower bound 0.34, 85/100 0.77
+    assert choose([result(0, 2, 2), result(1, 85, 100)]) == 1
+    assert success_interval(result(0, 17, 20)["metrics"]) == pytest.approx(
+        {"success": 0.85, "episodes": 20, "wilson_lower": 0.6396, "wilson_upper": 0.9476}, abs=1e-4)
+    assert success_interval({"success_rate": 0.5}) == {"success": 0.5, "episodes": None, "wilson_lower": 0.5,
+                                                       "wilson_upper": 0.5}  # no count: the rate alone
+
+
+def test_selection_reason_says_whether_the_win_is_beyond_chance():
+    assert selection_reason([result(0, 95, 100), result(1, 70, 100)]) == (
+        "cand_0: Wilson lower bound 0.89 > upper bound 0.78 of cand_1: better beyond chance (95 %)")
+    overlap = selection_reason([result(0, 16, 20), result(1, 17, 20)])
+    assert overlap.startswith("intervals overlap (cand_1 [0.64, 0.95], cand_0 [0.58, 0.92] on 20 episodes)")
+    assert overlap.endswith("chosen by the higher Wilson lower bound 0.64 > 0.58; the difference may be chance")
+    assert selection_reason([result(0, 17, 20, collision=0.2), result(1, 17, 20, collision=0.1)]).endswith(
+        "equal success, chosen by collision_rate 0.1 < 0.2 of cand_0")
+    assert selection_reason([result(0, 17, 20), result(1, 17, 20)]).endswith(
+        "a full tie with cand_1, chosen by the lower candidate index")
+    assert selection_reason([result(0, 17, 20), result(1, 1, 1, state="failed")]) == \
+        "cand_0: the only trained candidate of 2"
+    assert selection_reason([result(0, 1, 1, state="failed")]) == "every candidate failed"
 
 
 @pytest.mark.slow

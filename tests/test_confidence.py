@@ -1,0 +1,35 @@
+"""The Wilson score interval against published values and its edge cases."""
+
+import math
+
+import pytest
+
+from fcca_mj.confidence import wilson_interval
+
+
+@pytest.mark.parametrize("successes,n,lower,upper", [
+    (5, 10, 0.2366, 0.7634),   # Brown, Cai & DasGupta (2001) / Newcombe (1998) tables
+    (0, 10, 0.0, 0.2775),
+    (10, 10, 0.7225, 1.0),
+    (17, 20, 0.6396, 0.9476),
+    (85, 100, 0.7672, 0.9069),
+])
+def test_known_values(successes, n, lower, upper):
+    lo, hi = wilson_interval(successes, n)
+    assert lo == pytest.approx(lower, abs=5e-5) and hi == pytest.approx(upper, abs=5e-5)
+
+
+def test_shape():
+    assert wilson_interval(0, 0) == (0.0, 1.0)  # no episodes: nothing is known
+    lo, hi = wilson_interval(255, 300)
+    assert lo < 0.85 < hi and (hi - lo) / 2 == pytest.approx(0.0405, abs=5e-4)
+    # more episodes, a narrower interval around the same rate
+    assert wilson_interval(85, 100)[0] > wilson_interval(17, 20)[0]
+    # for a fixed n the bound grows with the successes: ranking by it ranks by success
+    lowers = [wilson_interval(s, 20)[0] for s in range(21)]
+    assert lowers == sorted(lowers) and len(set(lowers)) == 21
+    # a 90 % confidence interval is narrower than the 95 % one
+    assert wilson_interval(17, 20, z=1.6448536)[0] > wilson_interval(17, 20)[0]
+    assert all(math.isfinite(x) for x in wilson_interval(1, 1))
+    with pytest.raises(ValueError):
+        wilson_interval(3, 2)
