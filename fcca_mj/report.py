@@ -5,10 +5,14 @@
 writes into the run directory (or --out):
 
 - `report.md`: one row per iteration (the chosen candidate's metrics on its evaluation
-  episodes), every candidate of every iteration, the best version; with a baseline run, its own
-  final evaluation (`eval.json`) as a reference row;
-- `metrics.png`: success rate, collision rate, hazard incidents, formation error, total time and
-  average acceleration per iteration (chosen: line; every trained candidate: grey dots);
+  episodes, with the 95 % Wilson interval of its success), with a baseline run its own final
+  evaluation (`eval.json`) as a reference row; the reward terms and weights of every chosen
+  version side by side (the `WEIGHTS = {...}` of its `reward.py`, read with `ast`, never run),
+  with relative links to each version's `reward.py` and the designer's `response.md`; every
+  candidate of every iteration with its links; the best version;
+- `metrics.png`: success rate (with its Wilson interval), collision rate, formation error, total
+  time, hazard incidents and average acceleration per iteration (chosen: line; every trained
+  candidate: grey dots; the baseline: dashed, its success interval shaded);
 - `reward_curves.png`: the training curves (`train_log.csv`) of each chosen version against the
   baseline's: training return and evaluation success over environment steps. The training return
   is of each version's own reward (after SB3's reward normalization), so its level does not compare
@@ -19,14 +23,18 @@ from __future__ import annotations
 
 import csv
 import math
+import os
 from pathlib import Path
+from urllib.parse import quote
 
 import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
-from fcca_mj.tune import SELECTION_ORDER, best_record, load_run, read_json  # noqa: E402
+from fcca_mj import ROOT  # noqa: E402
+from fcca_mj.designers.scripted import read_weights  # noqa: E402
+from fcca_mj.tune import SELECTION_ORDER, best_record, cand_dir, load_run, read_json, success_interval  # noqa: E402
 
 # (metric key, column title, decimals)
 TABLE_METRICS = (
@@ -38,14 +46,15 @@ TABLE_METRICS = (
     ("avg_time_s", "time [s]", 2),
     ("avg_accel", "accel [m/s^2]", 3),
 )
-PLOT_METRICS = (
+PLOT_METRICS = (  # the four the task is judged by first, then the two secondary ones
     ("success_rate", "success rate"),
     ("collision_rate", "collision rate"),
-    ("hazard_incidents", "hazard incidents / episode"),
     ("formation_error", "formation error (mean f)"),
-    ("avg_time_s", "total time [s]"),
+    ("avg_time_s", "total time [s] (successful episodes)"),
+    ("hazard_incidents", "hazard incidents / episode"),
     ("avg_accel", "average |acceleration| [m/s^2]"),
 )
+RATES = frozenset({"success_rate", "collision_rate"})  # drawn on [0, 1]
 
 
 def _fmt(v, p: int) -> str:
@@ -83,7 +92,82 @@ def baseline_eval(baseline: str | Path | None) -> dict | None:
     return read_json(p) if p.is_file() else None
 
 
-def markdown(run_dir: Path, run: dict, records: list[dict], baseline: str | Path | None = None) -> str:
+def baseline_reward(baseline: str | Path | None) -> Path | None:
+    """The reward.py a baseline training run was trained on (its config.json), None if it cannot be found."""
+    config = Path(baseline) / "config.json" if baseline is not None else None
+    if config is None or not config.is_file():
+        return None
+    reward = read_json(config).get("reward")
+    if not reward:
+        return None
+    for path in (Path(reward), ROOT / reward):  # stored as given, often relative to the repository
+        path = path / "reward.py" if path.is_dir() else path
+        if path.is_file():
+            return path
+    return None
+
+
+def link(target: Path, out: Path, text: str) -> str:
+    """A relative markdown link from report.md in `out` to `target`, '-' if the file does not exist."""
+    if not target.is_file():
+        return "-"
+    return f"[{text}]({quote(os.path.relpath(target.resolve(), out.resolve()).replace(os.sep, '/'))})"
+
+
+def terms_of(source: str, components: dict | None) -> dict[str, float | None] | None:
+    """A version's reward terms: its WEIGHTS (parsed with ast), else the component names it returns (weight
+    None); None when neither is known."""
+    weights = read_weights(source)
+    if weights is not None:
+        return weights
+    names = [k for k in (components or {}) if k != "(total)"]
+    return {k: None for k in names} or None
+
+
+def weights_table(run_dir: Path, records: list[dict], out: Path, baseline: str | Path | None) -> list[str]:
+    """Rows: the chosen version of each iteration (and the baseline's reward); columns: every term."""
+    rows = []
+    for r in records:
+        if r["chosen"] is None:
+            continue
+        cdir = cand_dir(run_dir, r["iteration"], r["chosen"])
+        source = r.get("reward_source") or ((cdir / "reward.py").read_text(encoding="utf-8")
+                                            if (cdir / "reward.py").is_file() else "")
+        rows.append((f"{r['iteration']} (cand {r['chosen']})", link(cdir / "reward.py", out, "reward.py"),
+                     link(cdir / "response.md", out, "response.md"), terms_of(source, r.get("components"))))
+    human = baseline_reward(baseline)
+    if human is not None:
+        rows.append((f"baseline `{Path(baseline).name}`", link(human, out, "reward.py"), "-",
+                     terms_of(human.read_text(encoding="utf-8"), None)))
+    if not rows:
+        return []
+    names: list[str] = []
+    for *_, terms in rows:
+        names += [k for k in (terms or {}) if k not in names]
+    lines = ["## Reward terms and weights per version", "",
+             "The `WEIGHTS` of each chosen version's `reward.py` (read with `ast`); `x`: a term the version returns "
+             "but whose weight is written into its code (no `WEIGHTS` dict); `-`: not a term of that version.", "",
+             _row(["iteration", "reward", "reply", *(f"`{n}`" for n in names)]), "|" + "---|" * (3 + len(names))]
+    for label, reward, reply, terms in rows:
+        terms = terms or {}
+        cells = ["-" if n not in terms else "x" if terms[n] is None else f"{terms[n]:.4g}" for n in names]
+        lines.append(_row([label, reward, reply, *cells]))
+    return lines + [""]
+
+
+def _success_cell(m: dict) -> str:
+    i = success_interval(m)
+    if i["success"] is None:
+        return "-"
+    if i["episodes"] and i["wilson_lower"] is not None:
+        return f"{i['success']:.2f} [{i['wilson_lower']:.2f}, {i['wilson_upper']:.2f}]"
+    return f"{i['success']:.2f}"
+
+
+def markdown(run_dir: Path, run: dict, records: list[dict], baseline: str | Path | None = None,
+             out: Path | None = None) -> str:
+    """report.md; links are relative to `out` (where report.md goes; default the run directory)."""
+    out = Path(out) if out is not None else Path(run_dir)
     cfg = run["config"]
     d = run["designer"]
     lines = [f"# Tuning run `{run['run']}`", "",
@@ -96,36 +180,44 @@ def markdown(run_dir: Path, run: dict, records: list[dict], baseline: str | Path
              + ". Each version is evaluated on the same "
              f"{cfg['eval_episodes']} episodes (evaluation seed {cfg['seed']}), tier `{cfg['tier']}`.", "",
              "Chosen per iteration by " + ", then ".join(f"{n} ({b})" for n, b in SELECTION_ORDER)
-             + " — never by reward magnitude.", "",
-             "## Metrics per iteration (chosen candidate)", "",
+             + " — never by reward magnitude. Success is given with its 95 % Wilson interval [lower, upper] on "
+             "the evaluation episodes.", "",
+             "## Table I: metrics per iteration (chosen candidate)", "",
              _row(["iteration", "phase", "scenario", "chosen", *(t for _, t, _ in TABLE_METRICS), "env steps"]),
              "|" + "---|" * (5 + len(TABLE_METRICS))]
     for r in records:
         m = r.get("metrics") or {}
         n_ok = sum(1 for c in r["candidates"] if c["state"] == "finished")
         chosen = "none (all failed)" if r["chosen"] is None else f"{r['chosen']} ({n_ok}/{len(r['candidates'])} ok)"
-        lines.append(_row([r["iteration"], r["phase"], r["scenario"], chosen,
-                           *(_fmt(m.get(k), p) for k, _, p in TABLE_METRICS), _fmt(r.get("env_steps"), 0)]))
+        lines.append(_row([r["iteration"], r["phase"], r["scenario"], chosen, _success_cell(m),
+                           *(_fmt(m.get(k), p) for k, _, p in TABLE_METRICS[1:]), _fmt(r.get("env_steps"), 0)]))
     base = baseline_eval(baseline)
     if base is not None:
         m = base["metrics"]
         lines.append(_row([f"baseline `{Path(baseline).name}`", "-", base.get("scenario", "-"),
-                           f"{base.get('episodes')} ep x seeds {base.get('seeds')}",
-                           *(_fmt(m.get(k), p) for k, _, p in TABLE_METRICS), _fmt(base.get("env_steps"), 0)]))
+                           f"{base.get('episodes')} ep x seeds {base.get('seeds')}", _success_cell(m),
+                           *(_fmt(m.get(k), p) for k, _, p in TABLE_METRICS[1:]), _fmt(base.get("env_steps"), 0)]))
     best = best_record(records)
     if best is not None:
         lines += ["", f"Best version: `iter_{best['iteration']}/cand_{best['chosen']}` "
                       f"(success {_fmt(best['metrics']['success_rate'], 2)} on `{best['scenario']}`)."]
-    lines += ["", "## Every candidate", "", _row(["iteration", "candidate", "state", "success", "collision",
-                                                 "formation (mean f)", "time [s]", "error"]), "|" + "---|" * 8]
+    lines += ["", *weights_table(Path(run_dir), records, out, baseline)]
+    lines += ["## Every candidate", "", _row(["iteration", "candidate", "state", "success", "collision",
+                                             "formation (mean f)", "time [s]", "reward", "reply", "error"]),
+              "|" + "---|" * 10]
     for r in records:
         for c in r["candidates"]:
             m = c.get("metrics") or {}
             mark = " (chosen)" if c["candidate"] == r["chosen"] else ""
             err = (c.get("error") or "")[:160]
-            lines.append(_row([r["iteration"], f"{c['candidate']}{mark}", c["state"], _fmt(m.get("success_rate"), 2),
+            cdir = cand_dir(Path(run_dir), r["iteration"], c["candidate"])
+            lines.append(_row([r["iteration"], f"{c['candidate']}{mark}", c["state"], _success_cell(m),
                                _fmt(m.get("collision_rate"), 2), _fmt(m.get("formation_error"), 4),
-                               _fmt(m.get("avg_time_s"), 2), err]))
+                               _fmt(m.get("avg_time_s"), 2), link(cdir / "reward.py", out, "reward.py"),
+                               link(cdir / "response.md", out, "response.md"), err]))
+    reasons = [f"- iteration {r['iteration']}: {r['selection_reason']}" for r in records if r.get("selection_reason")]
+    if reasons:
+        lines += ["", "## Why each version was chosen", "", *reasons]
     lines += ["", "Figures: `metrics.png` (metrics per iteration), `reward_curves.png` (training curves of the "
                   "chosen versions" + (" against the baseline" if baseline else "") + ").", ""]
     return "\n".join(lines)
@@ -136,29 +228,49 @@ def plot_metrics(records: list[dict], out: Path, baseline: str | Path | None = N
     base = baseline_eval(baseline)
     switch = next((r["iteration"] for r in records if r["phase"] == "online"), None)
     for ax, (key, title) in zip(axes.flat, PLOT_METRICS):
-        xs, ys = [], []
+        xs, ys, lo, hi = [], [], [], []
         for r in records:
             for c in r["candidates"]:
                 v = (c.get("metrics") or {}).get(key)
                 if v is not None:
-                    ax.scatter(r["iteration"], v, color="0.7", s=14, zorder=1)
-            v = (r.get("metrics") or {}).get(key)
-            if v is not None:
+                    ax.scatter(r["iteration"], v, color="0.7", s=14, zorder=1,
+                               label="every candidate" if not ax.collections else None)
+            m = r.get("metrics") or {}
+            if m.get(key) is not None:
                 xs.append(r["iteration"])
-                ys.append(v)
-        ax.plot(xs, ys, "o-", color="tab:blue", label="chosen", zorder=2)
+                ys.append(m[key])
+                i = success_interval(m) if key == "success_rate" else {}
+                lo.append(m[key] - (i.get("wilson_lower") if i.get("wilson_lower") is not None else m[key]))
+                hi.append((i.get("wilson_upper") if i.get("wilson_upper") is not None else m[key]) - m[key])
+        if key == "success_rate" and xs:  # the selection's uncertainty: 95 % Wilson interval of each version
+            ax.errorbar(xs, ys, yerr=[lo, hi], fmt="o-", color="tab:blue", capsize=3, zorder=2,
+                        label="chosen (95 % Wilson interval)")
+        else:
+            ax.plot(xs, ys, "o-", color="tab:blue", label="chosen", zorder=2)
         if not ys:
             ax.text(0.5, 0.5, "no successful episode" if key == "avg_time_s" else "no data", ha="center",
                     va="center", transform=ax.transAxes, color="0.4")
-        if base is not None and base["metrics"].get(key) is not None:
-            ax.axhline(base["metrics"][key], color="k", ls="--", lw=1, label=f"baseline {Path(baseline).name}")
+        bm = (base or {}).get("metrics") or {}
+        if bm.get(key) is not None:
+            ax.axhline(bm[key], color="k", ls="--", lw=1,
+                       label=f"human baseline ({Path(baseline).name}, {base.get('scenario', '?')})")
+            i = success_interval(bm) if key == "success_rate" else {}
+            if i.get("episodes") and i["wilson_lower"] is not None:
+                ax.axhspan(i["wilson_lower"], i["wilson_upper"], color="k", alpha=0.08, lw=0,
+                           label="baseline 95 % interval")
+        elif base is not None:
+            ax.text(0.02, 0.02, "baseline: no value" + (" (no successful episode)" if key == "avg_time_s" else ""),
+                    transform=ax.transAxes, fontsize=8, color="0.3")
         if switch is not None and switch > 0:
             ax.axvline(switch - 0.5, color="tab:red", ls=":", lw=1, label="Algorithm 1 -> 2")
+        if key in RATES:
+            ax.set_ylim(-0.03, 1.03)
         ax.set_title(title)
         ax.set_xlabel("iteration")
         ax.grid(alpha=0.3)
         if records:
             ax.set_xticks([r["iteration"] for r in records])
+            ax.set_xlim(min(r["iteration"] for r in records) - 0.4, max(r["iteration"] for r in records) + 0.4)
     axes.flat[0].legend(fontsize=8, loc="best")
     fig.savefig(out, dpi=110)
     plt.close(fig)
@@ -205,7 +317,7 @@ def write_report(run_dir: str | Path, baseline: str | Path | None = None, out: s
     out = Path(out) if out else run_dir
     out.mkdir(parents=True, exist_ok=True)
     paths = {"report": out / "report.md", "metrics": out / "metrics.png", "reward_curves": out / "reward_curves.png"}
-    text = markdown(run_dir, run, records, baseline)
+    text = markdown(run_dir, run, records, baseline, out=out)
     tmp = paths["report"].with_name(".report.md.tmp")
     tmp.write_text(text, encoding="utf-8")
     tmp.replace(paths["report"])

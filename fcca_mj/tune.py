@@ -491,7 +491,10 @@ def selection_reason(results: list[dict]) -> str:
                 return (f"{head}: chosen by the higher Wilson lower bound {a['wilson_lower']:.2f} > "
                         f"{b['wilson_lower']:.2f}; the difference may be chance")
             va, vb = win["metrics"].get(metric), other["metrics"].get(metric)
-            show = lambda v: "none" if v is None else f"{v:.3g}"  # noqa: E731
+            digits = 3  # as few as show the difference
+            while digits < 12 and va is not None and vb is not None and f"{va:.{digits}g}" == f"{vb:.{digits}g}":
+                digits += 1
+            show = lambda v: "none" if v is None else f"{v:.{digits}g}"  # noqa: E731
             return (f"{head}: equal success, chosen by {metric} {show(va)} {'<' if better == 'lower' else '>'} "
                     f"{show(vb)} of {other_name}")
     return f"{head}: a full tie with {other_name}, chosen by the lower candidate index"

@@ -94,6 +94,8 @@ def test_cli_tune_and_report(tmp_path, capsys):
     assert cli.main(["report", str(run_dir), "--baseline", str(baseline)]) == 0
     md = (run_dir / "report.md").read_text()
     assert "| iteration | phase | scenario | chosen | success |" in md and "baseline `cand_0`" in md
+    assert "| iteration | reward | reply | `goal` | `collision` |" in md  # the scripted WEIGHTS side by side
+    assert "[reward.py](iter_1/cand_1/reward.py)" in md and "[response.md](iter_1/cand_1/response.md)" in md
     for name in ("metrics.png", "reward_curves.png"):
         assert (run_dir / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
