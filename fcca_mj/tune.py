@@ -469,6 +469,19 @@ def choose(results: list[dict]) -> int | None:
     return min(ok, key=selection_key)["candidate"] if ok else None
 
 
+def _span(interval: dict) -> str:
+    lo, hi = interval["wilson_lower"], interval["wilson_upper"]
+    return "[-]" if lo is None else f"[{lo:.2f}, {hi:.2f}]"
+
+
+def _shown(a: float | None, b: float | None) -> tuple[str, str]:
+    """Two metric values with as few digits as tell them apart (0.3521 vs 0.3522, not 0.352 vs 0.352)."""
+    digits = 3
+    while digits < 12 and a is not None and b is not None and f"{a:.{digits}g}" == f"{b:.{digits}g}":
+        digits += 1
+    return tuple("none" if v is None else f"{v:.{digits}g}" for v in (a, b))
+
+
 def selection_reason(results: list[dict]) -> str:
     """One line: why the chosen candidate won against the runner-up, and whether beyond chance."""
     ok = sorted((r for r in results if r.get("state") == "finished" and r.get("metrics")), key=selection_key)
@@ -482,21 +495,16 @@ def selection_reason(results: list[dict]) -> str:
     if a["wilson_lower"] is not None and b["wilson_upper"] is not None and a["wilson_lower"] > b["wilson_upper"]:
         return (f"{name}: Wilson lower bound {a['wilson_lower']:.2f} > upper bound {b['wilson_upper']:.2f} of "
                 f"{other_name}: better beyond chance (95 %)")
-    span = lambda i: "[-]" if i["wilson_lower"] is None else f"[{i['wilson_lower']:.2f}, {i['wilson_upper']:.2f}]"  # noqa: E731
-    head = f"intervals overlap ({name} {span(a)}, {other_name} {span(b)} on {a['episodes']} episodes)"
+    head = f"intervals overlap ({name} {_span(a)}, {other_name} {_span(b)} on {a['episodes']} episodes)"
     key_a, key_b = selection_key(win), selection_key(other)
     for i, (metric, better) in enumerate(SELECTION_ORDER, start=1):
         if key_a[i] != key_b[i]:
             if metric == SUCCESS_BOUND:
                 return (f"{head}: chosen by the higher Wilson lower bound {a['wilson_lower']:.2f} > "
                         f"{b['wilson_lower']:.2f}; the difference may be chance")
-            va, vb = win["metrics"].get(metric), other["metrics"].get(metric)
-            digits = 3  # as few as show the difference
-            while digits < 12 and va is not None and vb is not None and f"{va:.{digits}g}" == f"{vb:.{digits}g}":
-                digits += 1
-            show = lambda v: "none" if v is None else f"{v:.{digits}g}"  # noqa: E731
-            return (f"{head}: equal success, chosen by {metric} {show(va)} {'<' if better == 'lower' else '>'} "
-                    f"{show(vb)} of {other_name}")
+            va, vb = _shown(win["metrics"].get(metric), other["metrics"].get(metric))
+            return (f"{head}: equal success, chosen by {metric} {va} {'<' if better == 'lower' else '>'} {vb} "
+                    f"of {other_name}")
     return f"{head}: a full tie with {other_name}, chosen by the lower candidate index"
 
 

@@ -203,6 +203,9 @@ def test_selection_reason_says_whether_the_win_is_beyond_chance():
         "equal success, chosen by collision_rate 0.1 < 0.2 of cand_0")
     assert selection_reason([result(0, 17, 20), result(1, 17, 20)]).endswith(
         "a full tie with cand_1, chosen by the lower candidate index")
+    close = [result(0, 17, 20), result(1, 17, 20)]
+    close[0]["metrics"]["formation_error"], close[1]["metrics"]["formation_error"] = 0.35218, 0.35213
+    assert selection_reason(close).endswith("chosen by formation_error 0.3521 < 0.3522 of cand_0")  # digits enough
     assert selection_reason([result(0, 17, 20), result(1, 1, 1, state="failed")]) == \
         "cand_0: the only trained candidate of 2"
     assert selection_reason([result(0, 1, 1, state="failed")]) == "every candidate failed"
