@@ -204,3 +204,10 @@ def test_the_whole_loop_through_saved_replies(tmp_path, monkeypatch, capsys):
     # 7. a finished run resumes to nothing
     rc, _ = resume_cli()
     assert rc == 0 and len(trained) == 4 and len(evaluated) == 4
+
+
+def test_help_documents_the_waiting_exit_status(capsys):
+    with pytest.raises(SystemExit):
+        cli.main(["tune", "--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    assert f"{cli.EXIT_WAITING} waiting (--designer manual)" in text and "response.md" in text
