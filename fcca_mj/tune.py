@@ -24,6 +24,7 @@ Ray); the chosen one is the best by `SELECTION_ORDER` (metrics only, never rewar
 Storage (a version is never edited in place):
 
     rewards/<run>/run.json                     config, designer, seeds, chosen per iteration, state
+                                               (running | waiting | finished | failed)
     rewards/<run>/iter_<k>/iteration.json      the iteration's record; written last: iteration complete
     rewards/<run>/iter_<k>/cand_<j>/           reward.py, eval.json, components.json, result.json,
                                                prompt.md, response.md, attempt_<a>/..., attempts.json,
@@ -35,6 +36,10 @@ once its `result.json` and `done` marker are written, so `cand_<j>` exists only 
 is written through a temporary file and a rename. `resume` skips complete iterations and candidates,
 reuses a finished design step (`design.json`), resumes a training run from its checkpoint, and redoes
 everything else; the loop always ends after `iterations` iterations.
+
+The `manual` designer writes each request into `iter_<k>/.cand_<j>.partial/attempt_<a>/prompt.md`
+and, when no `response.md` is there yet, the run stops with state "waiting" before anything of
+that iteration trains; `resume` reads the saved replies back and goes on.
 """
 
 from __future__ import annotations
@@ -63,7 +68,7 @@ from fcca_mj.train import TrainError, copy_policy, load_policy, make_config, tra
 
 RUN_SCHEMA = "fcca-mj/tune-run/v1"
 ITERATION_SCHEMA = "fcca-mj/tune-iteration/v1"
-DESIGNER_NAMES = ("scripted", "anthropic", "openai", "replay")
+DESIGNER_NAMES = ("scripted", "anthropic", "openai", "replay", "manual")
 # keys of TrainConfig that the loop sets itself (not allowed in train_overrides)
 LOOP_KEYS = frozenset({"reward", "scenario", "tier", "total_steps", "seed", "init_from"})
 _RUN_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]*$")
@@ -80,8 +85,9 @@ class TuneConfig(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
     run: str = Field(..., description="run name: rewards/<run>/ and runs/<run>/")
-    designer: Literal["scripted", "anthropic", "openai", "replay"] = "scripted"
-    model: str | None = Field(None, description="LLM model name (anthropic, openai); default from FCCA_MODEL")
+    designer: Literal["scripted", "anthropic", "openai", "replay", "manual"] = "scripted"
+    model: str | None = Field(None, description="LLM model name (anthropic, openai; default from FCCA_MODEL), or "
+                              "manual: a free-text label of the chat LLM the replies come from")
     base_url: str | None = Field(None, description="API base URL (openai: e.g. a local vLLM server)")
     replay_from: str | None = Field(None, description="replay designer: the stored run directory")
     max_attempts: int = Field(3, gt=0, description="design attempts per candidate (errors are fed back)")
@@ -413,13 +419,34 @@ def execute(jobs: list[dict], cfg: TuneConfig) -> list[dict]:
 
 
 # --- 5. selection: metrics, never reward magnitude --------------------------------------------------------------
+# Every candidate is evaluated on the same episodes (evaluation seed = the run's seed), so their success rates
+# differ by what the policies do, not by the episodes drawn; what is left is the sampling error of a rate on
+# eval_episodes episodes, which the Wilson interval bounds.
+SUCCESS_BOUND = "success_rate_wilson_lower"  # the 95 % Wilson lower bound of success_rate on the eval episodes
 SELECTION_ORDER = (
-    ("success_rate", "higher"),
+    (SUCCESS_BOUND, "higher"),
     ("collision_rate", "lower"),
     ("formation_error", "lower"),
     ("avg_time_s", "lower"),
     ("hazard_incidents", "lower"),  # a final tie-break, then the lower candidate index
 )
+
+
+def success_interval(metrics: dict) -> dict:
+    """The success rate of an evaluation with its episode count and 95 % Wilson interval."""
+    from fcca_mj.confidence import wilson_interval
+
+    p, n = metrics.get("success_rate"), metrics.get("episodes")
+    if p is None:
+        return {"success": None, "episodes": n, "wilson_lower": None, "wilson_upper": None}
+    if not n:  # no episode count recorded: only the rate itself is known
+        return {"success": p, "episodes": n, "wilson_lower": p, "wilson_upper": p}
+    lower, upper = wilson_interval(round(p * n), int(n))
+    return {"success": p, "episodes": n, "wilson_lower": lower, "wilson_upper": upper}
+
+
+def _ranked(metrics: dict, name: str):
+    return success_interval(metrics)["wilson_lower"] if name == SUCCESS_BOUND else metrics.get(name)
 
 
 def selection_key(result: dict) -> tuple:
@@ -430,7 +457,7 @@ def selection_key(result: dict) -> tuple:
         return (1,) + (math.inf,) * len(SELECTION_ORDER) + (result.get("candidate", 0),)
     key = []
     for name, better in SELECTION_ORDER:
-        v = m.get(name)
+        v = _ranked(m, name)
         v = math.inf if v is None or not math.isfinite(float(v)) else float(v)
         key.append(-v if (better == "higher" and v != math.inf) else v)
     return (0, *key, result.get("candidate", 0))
@@ -442,11 +469,52 @@ def choose(results: list[dict]) -> int | None:
     return min(ok, key=selection_key)["candidate"] if ok else None
 
 
+def _span(interval: dict) -> str:
+    lo, hi = interval["wilson_lower"], interval["wilson_upper"]
+    return "[-]" if lo is None else f"[{lo:.2f}, {hi:.2f}]"
+
+
+def _shown(a: float | None, b: float | None) -> tuple[str, str]:
+    """Two metric values with as few digits as tell them apart (0.3521 vs 0.3522, not 0.352 vs 0.352)."""
+    digits = 3
+    while digits < 12 and a is not None and b is not None and f"{a:.{digits}g}" == f"{b:.{digits}g}":
+        digits += 1
+    return tuple("none" if v is None else f"{v:.{digits}g}" for v in (a, b))
+
+
+def selection_reason(results: list[dict]) -> str:
+    """One line: why the chosen candidate won against the runner-up, and whether beyond chance."""
+    ok = sorted((r for r in results if r.get("state") == "finished" and r.get("metrics")), key=selection_key)
+    if not ok:
+        return "every candidate failed"
+    win, name = ok[0], f"cand_{ok[0]['candidate']}"
+    if len(ok) == 1:
+        return f"{name}: the only trained candidate" + (f" of {len(results)}" if len(results) > 1 else "")
+    other, other_name = ok[1], f"cand_{ok[1]['candidate']}"
+    a, b = success_interval(win["metrics"]), success_interval(other["metrics"])
+    if a["wilson_lower"] is not None and b["wilson_upper"] is not None and a["wilson_lower"] > b["wilson_upper"]:
+        return (f"{name}: Wilson lower bound {a['wilson_lower']:.2f} > upper bound {b['wilson_upper']:.2f} of "
+                f"{other_name}: better beyond chance (95 %)")
+    head = f"intervals overlap ({name} {_span(a)}, {other_name} {_span(b)} on {a['episodes']} episodes)"
+    key_a, key_b = selection_key(win), selection_key(other)
+    for i, (metric, better) in enumerate(SELECTION_ORDER, start=1):
+        if key_a[i] != key_b[i]:
+            if metric == SUCCESS_BOUND:
+                return (f"{head}: chosen by the higher Wilson lower bound {a['wilson_lower']:.2f} > "
+                        f"{b['wilson_lower']:.2f}; the difference may be chance")
+            va, vb = _shown(win["metrics"].get(metric), other["metrics"].get(metric))
+            return (f"{head}: equal success, chosen by {metric} {va} {'<' if better == 'lower' else '>'} {vb} "
+                    f"of {other_name}")
+    return f"{head}: a full tie with {other_name}, chosen by the lower candidate index"
+
+
 # --- 6. the design step (main process) --------------------------------------------------------------------------
-def build_designer(cfg: TuneConfig):
+def build_designer(cfg: TuneConfig, run_dir: Path):
     """The designer, built before anything else so a missing key or server fails before any training."""
     from fcca_mj.designers import make_designer
 
+    if cfg.designer == "manual":  # its prompts and the saved replies live in each candidate's staging dir
+        return make_designer("manual", step_dir=lambda k, j: staging_dir(run_dir, k, j), model=cfg.model)
     if cfg.designer == "scripted":
         return make_designer("scripted", seed=cfg.seed)
     if cfg.designer == "replay":
@@ -534,7 +602,8 @@ def best_record(records: list[dict]) -> dict | None:
 
 
 def write_run_json(run_dir: Path, cfg: TuneConfig, designer, records: list[dict], state: str, created: str,
-                   error: str | None = None) -> None:
+                   error: str | None = None, waiting: list[dict] | None = None) -> None:
+    """run.json; `waiting` (state "waiting"): the manual designer's requests that have no reply yet."""
     from fcca_mj.metrics import git_revision
 
     best = best_record(records)
@@ -547,6 +616,7 @@ def write_run_json(run_dir: Path, cfg: TuneConfig, designer, records: list[dict]
         "chosen": [{"iteration": r["iteration"], "phase": r["phase"], "scenario": r["scenario"],
                     "candidate": r["chosen"]} for r in records],
         "best": None if best is None else {"iteration": best["iteration"], "candidate": best["chosen"]},
+        "waiting": waiting or [],
         "created": created, "updated": time.strftime("%Y-%m-%dT%H:%M:%S"), "git_revision": git_revision()})
 
 
@@ -567,7 +637,7 @@ def format_row(rec: dict) -> str:
 
 def tune(cfg: TuneConfig, root: str | Path | None = None, resume: bool = False, log=print) -> dict:
     """Run (or resume) a tuning run; returns the final run.json. Raises TuneError for bad input."""
-    from fcca_mj.designers import ReplayExhausted
+    from fcca_mj.designers import AwaitingReply, ReplayExhausted
     from fcca_mj.scenario import load_scenario
 
     run_dir = rewards_root(root) / cfg.run
@@ -588,7 +658,7 @@ def tune(cfg: TuneConfig, root: str | Path | None = None, resume: bool = False, 
             resolve_policy(cfg.start_policy)
         except TrainError as err:
             raise TuneError(f"start_policy: {err}") from None
-    designer = build_designer(cfg)
+    designer = build_designer(cfg, run_dir)
     if resume:
         created = read_json(run_dir / "run.json").get("created", "")
     else:
@@ -614,6 +684,8 @@ def tune(cfg: TuneConfig, root: str | Path | None = None, resume: bool = False, 
         + " > ".join(n for n, _ in SELECTION_ORDER))
     log(HEADER)
     with RunLock(run_dir, TuneError), CandidateRunner(cfg) as runner:
+        if resume:  # e.g. no longer "waiting" once the replies are there
+            write_run_json(run_dir, cfg, designer, load_run(run_dir)[1], "running", created)
         for k in range(cfg.iterations):
             idir = iter_dir(run_dir, k)
             if (idir / "iteration.json").exists():  # complete: skip
@@ -651,15 +723,17 @@ def tune(cfg: TuneConfig, root: str | Path | None = None, resume: bool = False, 
                             "tier": cfg.tier, "total_steps": cfg.total_steps,
                             "seed": cfg.seed + k, "init_from": init_from}
             team_reward = make_config(**train_kwargs).team_reward
-            jobs = []
+            jobs, waiting = [], []
             for j in range(n_cand):
                 final, staging = cand_dir(run_dir, k, j), staging_dir(run_dir, k, j)
                 if is_complete(final):
                     continue
                 if final.exists():  # a cand dir without its marker cannot come from this code; keep it, redo
                     move_aside(final)
-                if staging.exists() and not (staging / "design.json").exists():
-                    shutil.rmtree(staging)  # an interrupted design step: nothing in it is a version yet
+                # an interrupted design step: nothing in it is a version yet; but a manual one holds the
+                # requests and the replies the person saved, and asking again reads them back
+                if staging.exists() and not (staging / "design.json").exists() and designer.name != "manual":
+                    shutil.rmtree(staging)
                 staging.mkdir(parents=True, exist_ok=True)
                 if not (staging / "design.json").exists():
                     try:
@@ -671,6 +745,10 @@ def tune(cfg: TuneConfig, root: str | Path | None = None, resume: bool = False, 
                     except ReplayExhausted as err:
                         write_run_json(run_dir, cfg, designer, records, "failed", created, error=str(err))
                         raise TuneError(str(err)) from None
+                    except AwaitingReply as err:  # the other candidates' requests are written out too
+                        waiting.append({"iteration": k, "candidate": j, "prompt": str(err.prompt),
+                                        "response": str(err.response)})
+                        continue
                 tdir = train_root / f"iter_{k}" / f"cand_{j}"
                 jobs.append({"iteration": k, "candidate": j, "phase": phase, "scenario": scenario_name,
                              "staging": str(staging), "final": str(final), "label": f"ppo:{cfg.run}/iter_{k}/cand_{j}",
@@ -680,21 +758,26 @@ def tune(cfg: TuneConfig, root: str | Path | None = None, resume: bool = False, 
                                       "extra": {"run": cfg.run, "iteration": k, "candidate": j, "phase": phase,
                                                 "designer": designer.name, "model": designer.model,
                                                 "reward": f"{cfg.run}/iter_{k}/cand_{j}/reward.py"}}})
+            if waiting:  # nothing trains before every candidate of the iteration has its reward
+                write_run_json(run_dir, cfg, designer, records, "waiting", created, waiting=waiting)
+                log(waiting_message(run_dir, waiting))
+                return read_json(run_dir / "run.json")
             for res in runner.run(jobs):
                 m = res.get("metrics") or {}
                 log(f"  iter {k} cand {res['candidate']}: {res['state']}"
                     + (f", success {m['success_rate']:.2f}" if m else f" ({res.get('error')})"))
             results = [read_json(cand_dir(run_dir, k, j) / "result.json") for j in range(n_cand)]
-            chosen = choose(results)
+            chosen, reason = choose(results), selection_reason(results)
             rec = {"schema": ITERATION_SCHEMA, "iteration": k, "phase": phase, "scenario": scenario_name,
                    "train_scenario": train_scenario,
                    "chosen": chosen, "base": None if base is None else {"iteration": base["iteration"],
                                                                        "candidate": base["chosen"]},
                    "init_from": init_from, "transfer": transfer, "train_seed": cfg.seed + k, "eval_seed": cfg.seed,
                    "candidates": [{"candidate": r["candidate"], "state": r["state"], "error": r["error"],
-                                   "metrics": r["metrics"],
+                                   "metrics": r["metrics"], **success_interval(r["metrics"] or {}),
                                    "key": [None if isinstance(x, float) and math.isinf(x) else x
                                            for x in selection_key(r)]} for r in results],
+                   "selection_reason": reason,
                    "metrics": None, "components": None, "reward_source": None, "reward_sha256": None}
             if chosen is not None:
                 cdir = cand_dir(run_dir, k, chosen)
@@ -708,6 +791,7 @@ def tune(cfg: TuneConfig, root: str | Path | None = None, resume: bool = False, 
                 log(f"  iter {k}: every candidate failed; " + (
                     f"the best version so far stays iter_{base['iteration']}/cand_{base['chosen']}" if base else
                     "no version yet: the next iteration asks the initial request again"))
+            log(f"  iter {k} selection: {reason}")
             write_json_atomic(idir / "iteration.json", rec)  # the iteration is complete from here on
             records.append(rec)
             write_run_json(run_dir, cfg, designer, records, "running", created)
@@ -718,6 +802,14 @@ def tune(cfg: TuneConfig, root: str | Path | None = None, resume: bool = False, 
         log(f"best version: iter_{best['iteration']}/cand_{best['chosen']} "
             f"(success {best['metrics']['success_rate']:.2f} on {best['scenario']})")
     return read_json(run_dir / "run.json")
+
+
+def waiting_message(run_dir: Path, waiting: list[dict]) -> str:
+    """One message: where each request is, where its reply goes, and how to go on."""
+    pairs = "\n".join(f"  {w['prompt']}\n    -> {w['response']}" for w in waiting)
+    return (f"waiting for {len(waiting)} repl{'y' if len(waiting) == 1 else 'ies'}: paste each prompt.md into your "
+            f"chat LLM (a new chat for each candidate) and save its reply verbatim as the response.md beside it:\n"
+            f"{pairs}\nthen continue with: fcca-mj tune --resume {run_dir}")
 
 
 def load_run(run_dir: str | Path) -> tuple[dict, list[dict]]:
