@@ -132,7 +132,12 @@ POS_SCALE = 10.0  # policy inputs: goal and world positions / POS_SCALE, velocit
 NEAR_SCALE = 2.0  # goal, teammates, desired offsets, obstacles / NEAR_SCALE: 0.3 m must not read as 0.03
 NEAR_CLIP = 10.0  # ... clipped to +-NEAR_CLIP (20 m), inside the observation space's bounds
 OBSTACLE_FEATURES = 5  # [p_ox, p_oy, v_ox, v_oy, distance] per obstacle slot
-GOAL_DISTANCE_FEATURE = 2  # index of goal_distance / NEAR_SCALE in the agent features (policy_inputs)
+# where policy_inputs puts things: agent features [goal (2), goal distance, velocity (2), f, ...],
+# obstacle slots [position (2), velocity (2), gap]
+AGENT_GOAL = slice(0, 2)
+GOAL_DISTANCE_FEATURE = 2
+AGENT_VELOCITY = slice(3, 5)
+OBSTACLE_VELOCITY = slice(2, 4)
 
 
 def agent_feature_size(n_agents: int) -> int:

@@ -27,7 +27,7 @@ from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from torch import nn
 
 from fcca_mj.actions import HEADING_ANGLES, HEADINGS, SPEED_FRACTIONS
-from fcca_mj.observe import GOAL_DISTANCE_FEATURE, NEAR_SCALE
+from fcca_mj.observe import AGENT_GOAL, AGENT_VELOCITY, GOAL_DISTANCE_FEATURE, NEAR_SCALE, OBSTACLE_VELOCITY
 
 ENCODERS = ("lstm", "deepset", "mlp")
 CRITIC_INPUTS = ("global", "global+local")
@@ -64,24 +64,45 @@ class ObstacleEncoder(nn.Module):
 
 
 class ActorEncoder(nn.Module):
-    """The decentralized actor's trunk on the local observation."""
+    """The decentralized actor's trunk on the local observation.
 
-    def __init__(self, agent_dim: int, k: int, n_obstacle_features: int, hidden: int = 128, encoder: str = "lstm"):
+    `obstacle_context=True` hands every obstacle slot the agent's own goal and velocity and the
+    obstacle's velocity relative to the agent. Whether an obstacle is closing in depends on the
+    robot's own motion (both move at up to the same speed), and a per-obstacle encoder that pools
+    before it meets the agent's features (deep sets, the LSTM) cannot otherwise tell a threat from a
+    bystander: the relative velocity is the input of every time-to-collision rule (ORCA, CADRL).
+    """
+
+    def __init__(self, agent_dim: int, k: int, n_obstacle_features: int, hidden: int = 128, encoder: str = "lstm",
+                 obstacle_context: bool = False):
         super().__init__()
-        self.obstacles = ObstacleEncoder(k, n_obstacle_features, hidden, encoder)
+        self.obstacle_context = obstacle_context
+        extra = 6 if obstacle_context else 0  # own goal (2), own velocity (2), relative velocity (2)
+        self.obstacles = ObstacleEncoder(k, n_obstacle_features + extra, hidden, encoder)
         self.own = nn.Sequential(nn.Linear(agent_dim, hidden), nn.ReLU())
         self.head = nn.Sequential(nn.Linear(2 * hidden, hidden), nn.ReLU())
         self.out_dim = hidden
 
+    def obstacle_inputs(self, agent: torch.Tensor, obstacles: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        """The obstacle slots as the obstacle encoder reads them (with the agent's context if enabled)."""
+        if not self.obstacle_context:
+            return obstacles
+        k = obstacles.shape[1]
+        own_goal = agent[:, None, AGENT_GOAL].expand(-1, k, -1)
+        own_vel = agent[:, None, AGENT_VELOCITY].expand(-1, k, -1)
+        relative = (obstacles[..., OBSTACLE_VELOCITY] - own_vel) * mask.unsqueeze(-1)
+        return torch.cat([obstacles, own_goal, own_vel, relative], dim=-1)
+
     def forward(self, agent: torch.Tensor, obstacles: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-        return self.head(torch.cat([self.own(agent), self.obstacles(obstacles, mask)], dim=-1))
+        encoded = self.obstacles(self.obstacle_inputs(agent, obstacles, mask), mask)
+        return self.head(torch.cat([self.own(agent), encoded], dim=-1))
 
 
 class CTDEExtractor(BaseFeaturesExtractor):
     """Features = [actor trunk (local obs) | critic trunk (global state)]."""
 
     def __init__(self, observation_space: spaces.Dict, hidden: int = 128, critic_hidden: int = 256,
-                 encoder: str = "lstm", critic_input: str = "global"):
+                 encoder: str = "lstm", critic_input: str = "global", obstacle_context: bool = False):
         if critic_input not in CRITIC_INPUTS:
             raise ValueError(f"critic_input must be one of {CRITIC_INPUTS}, got {critic_input!r}")
         k, f = observation_space["obstacles"].shape
@@ -89,7 +110,7 @@ class CTDEExtractor(BaseFeaturesExtractor):
         self.actor_dim = hidden
         self.critic_local = critic_input == "global+local"
         super().__init__(observation_space, features_dim=hidden + critic_hidden)
-        self.actor = ActorEncoder(agent_dim, k, f, hidden, encoder)
+        self.actor = ActorEncoder(agent_dim, k, f, hidden, encoder, obstacle_context)
         critic_in = observation_space["state"].shape[0] + (agent_dim + k * (f + 1) if self.critic_local else 0)
         self.critic = nn.Sequential(nn.Linear(critic_in, critic_hidden), nn.ReLU(),
                                     nn.Linear(critic_hidden, critic_hidden), nn.ReLU())

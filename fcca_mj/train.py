@@ -62,6 +62,9 @@ class TrainConfig(BaseModel):
     critic_input: Literal["global", "global+local"] = Field(
         "global", description="what the value network reads: the global state (the paper's CTDE critic), or the "
         "global state plus the agent's local view (MAPPO's agent-specific state; the actor is the same either way)")
+    obstacle_context: bool = Field(False, description="the obstacle encoder sees, with every obstacle, the agent's own "
+                                   "goal and velocity and the obstacle's velocity relative to it (see ActorEncoder)")
+    hidden: int = Field(128, gt=0, description="width of the actor's layers (the paper's 128)")
     bounded_mean: bool = Field(False, description="tanh on the policy's mean action, so it cannot drift past the "
                                "env's [-1, 1] clip where every sample becomes the same action (see CTDEPolicy)")
     log_std_init: float = Field(-0.5, description="initial log std of the Gaussian policy (SB3's default is 0: "
@@ -371,7 +374,8 @@ def load_policy(path: str | Path) -> PPO:
 
 def build_model(cfg: TrainConfig, env, tensorboard_log: str | None = None) -> PPO:
     """The PPO model of a training config (also the one `imitate` fits, so its policy.zip warm-starts `train`)."""
-    policy_kwargs = {"features_extractor_kwargs": {"encoder": cfg.encoder, "critic_input": cfg.critic_input},
+    policy_kwargs = {"features_extractor_kwargs": {"encoder": cfg.encoder, "critic_input": cfg.critic_input,
+                                                   "obstacle_context": cfg.obstacle_context, "hidden": cfg.hidden},
                      "bounded_mean": cfg.bounded_mean}
     if cfg.action_space == "continuous":
         policy_kwargs["log_std_init"] = cfg.log_std_init

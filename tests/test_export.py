@@ -191,12 +191,13 @@ def test_deploy_imports_without_torch_or_mujoco(exported):
 
 
 def test_export_of_the_from_scratch_options_keeps_parity(tmp_path):
-    """Bounded mean + the agent-specific critic: the exported actor (tanh included) matches torch."""
+    """Bounded mean, the agent-specific critic, the obstacle context, a narrower actor: ONNX matches torch."""
     from fcca_mj.env import FCCAVecEnv
     from fcca_mj.export import export_onnx
     from fcca_mj.train import build_model, make_config
 
-    cfg = make_config(scenario="simple", encoder="deepset", bounded_mean=True, critic_input="global+local")
+    cfg = make_config(scenario="simple", encoder="deepset", bounded_mean=True, critic_input="global+local",
+                      obstacle_context=True, hidden=64)
     build_model(cfg, FCCAVecEnv("simple", n_envs=1)).save(tmp_path / "policy.zip")
     report = export_onnx(tmp_path / "policy.zip", tmp_path / "a.onnx", n_random=64, n_rollout=10, latency_runs=5)
     assert report["parity_passed"] and report["max_abs_diff"] < 1e-4

@@ -350,3 +350,23 @@ def test_final_policy_best_keeps_the_checkpoint_with_the_highest_evaluation_succ
     else:
         assert same["checkpoints"] and not same["best"]
         assert kept["policy"] == "last" and kept["policy_env_steps"] == status["env_steps"]
+
+
+def test_obstacle_context_lets_the_obstacle_encoder_see_the_agents_own_motion():
+    import torch
+
+    from fcca_mj.env import FCCAVecEnv
+    from fcca_mj.observe import AGENT_VELOCITY
+    from fcca_mj.train import build_model
+
+    obs = {k: torch.as_tensor(v) for k, v in FCCAVecEnv("complex", n_envs=2, seed=0).reset().items()}
+    moving = obs["agent"].clone()
+    moving[:, AGENT_VELOCITY] += 0.5
+    for context in (False, True):
+        cfg = make_config(encoder="deepset", obstacle_context=context, hidden=64)
+        actor = build_model(cfg, FCCAVecEnv("complex", n_envs=1)).policy.features_extractor.actor
+        # what the obstacle branch alone makes of the same obstacles, for a robot at rest and one moving
+        seen = [actor.obstacles(actor.obstacle_inputs(a, obs["obstacles"], obs["obstacle_mask"]), obs["obstacle_mask"])
+                for a in (obs["agent"], moving)]
+        assert torch.equal(seen[0], seen[1]) != context
+        assert actor.out_dim == 64
