@@ -16,6 +16,7 @@ COLUMNS = (
     ("formation_error", "formation f (mean)", "{:.3f}", True),
     ("formation_error_sum", "formation f (sum)", "{:.1f}", True),
     ("hazard_incidents", "hazard entries / ep", "{:.2f}", True),
+    ("hazard_steps", "hazard robot-steps / ep", "{:.2f}", True),
     ("avg_accel", "avg accel [m/s^2]", "{:.3f}", True),
 )
 PERCENT = {"success_rate", "collision_rate"}

@@ -145,6 +145,7 @@ def format_table(report: dict) -> str:
     fmt = lambda v, p=3: "-" if v is None else (f"{v:.{p}f}" if isinstance(v, float) else str(v))  # noqa: E731
     rows = [("success rate", fmt(m["success_rate"])), ("collision rate", fmt(m["collision_rate"])),
             ("timeout rate", fmt(m["timeout_rate"])), ("hazard incidents / ep", fmt(m["hazard_incidents"], 2)),
+            ("hazard robot-steps / ep", fmt(m.get("hazard_steps"), 2)),
             ("formation error (mean f)", fmt(m["formation_error"])),
             ("formation error (sum f)", fmt(m["formation_error_sum"], 1)),
             ("avg time to goal [s]", fmt(m["avg_time_s"], 2)), ("avg |accel| [m/s^2]", fmt(m["avg_accel"], 3))]

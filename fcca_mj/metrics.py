@@ -76,7 +76,8 @@ def aggregate_seeds(per_seed: dict[int, Sequence[EpisodeMetrics]]) -> dict:
     pooled = aggregate([e for eps in per_seed.values() for e in eps])
     seed_tables = {s: aggregate(eps) for s, eps in per_seed.items()}
     if len(seed_tables) > 1:
-        for key in ("success_rate", "avg_time_s", "formation_error", "formation_error_sum", "hazard_incidents"):
+        for key in ("success_rate", "avg_time_s", "formation_error", "formation_error_sum", "hazard_incidents",
+                    "hazard_steps"):
             vals = [t[key] for t in seed_tables.values() if t[key] is not None]
             pooled[f"{key}_std"] = float(np.std(vals)) if vals else None
     return {"metrics": pooled, "per_seed": {str(s): t for s, t in seed_tables.items()}}

@@ -173,7 +173,7 @@ class TrainMonitor(BaseCallback):
         self.component_count = 0
         self.stop_reason = "budget"
         self.bar = tqdm(total=cfg.total_steps, initial=start_steps, unit="step", desc="train", dynamic_ncols=True,
-                        disable=not progress, mininterval=1.0)
+                        disable=not progress, mininterval=1.0, smoothing=0.0)  # ETA from the mean rate: steady
         self.t0 = time.perf_counter()
         self.log_path = run / "train_log.csv"
         new = not self.log_path.exists()
