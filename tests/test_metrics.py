@@ -29,3 +29,13 @@ def test_report_schema_roundtrip():
     del r["metrics"]["avg_accel"]
     with pytest.raises(ValueError, match="avg_accel"):
         validate_report(r)
+
+
+def test_json_outputs_get_the_same_file_mode_as_any_other_output(tmp_path):
+    import os
+
+    from fcca_mj.evaluate import write_json_atomic
+
+    write_json_atomic(tmp_path / "eval.json", {"a": 1})
+    (tmp_path / "plain.md").write_text("x")
+    assert os.stat(tmp_path / "eval.json").st_mode == os.stat(tmp_path / "plain.md").st_mode
