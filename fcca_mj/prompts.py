@@ -188,8 +188,25 @@ def history_table(history: Sequence[Mapping] | None) -> str:
 # --- stage prompts -----------------------------------------------------------
 
 
-def task_values(scenario=None) -> dict[str, object]:
-    """The scenario numbers of `task.md`, from a `ScenarioConfig` (default: the `complex` defaults)."""
+EPISODE_END = {
+    # training's end_on_success=True: success is the last step
+    False: "an episode ends after {time_limit} s ({n_steps} decisions), when every robot has arrived (success: "
+           "`obs.events.all_reached`; this step is the last one, so a bonus paid on every step inside the goal "
+           "tolerance rewards lingering instead of finishing), when a robot collides (failure) or when a robot "
+           "leaves the arena.",
+    # end_on_success=False ("reach and stay"): the episode goes on after the team has arrived
+    True: "an episode lasts {time_limit} s ({n_steps} decisions) unless a robot collides (failure) or leaves the "
+          "arena; the team succeeds the first time every robot is inside its goal tolerance "
+          "(`obs.events.all_reached`), and in training the episode goes on after that, so a reward paid on every "
+          "step while `obs.events.all_reached` holds is paid for as long as the team stays at its goals.",
+}
+
+
+def task_values(scenario=None, reach_and_stay: bool = False) -> dict[str, object]:
+    """The numbers and episode rule of `task.md`, from a `ScenarioConfig` (default: the `complex` defaults).
+
+    reach_and_stay: training episodes go on after the team has arrived (`TrainConfig.end_on_success=False`).
+    """
     if scenario is None:
         from fcca_mj.scenario import ScenarioConfig
 
@@ -206,13 +223,13 @@ def task_values(scenario=None) -> dict[str, object]:
         "decision_hz": fmt(float(1.0 / s.dt)),
         "dt": fmt(float(s.dt)),
         "time_limit": fmt(float(s.time_limit)),
-        "n_steps": s.n_steps,
         "robot_max_speed": fmt(float(s.max_speed)),
         "obstacle_max_speed": fmt(float(s.obstacle_max_speed)),
         "robot_radius": fmt(float(s.robot_radius)),
         "obstacle_radius": fmt(float(s.obstacle_radius)),
         "hazard_distance": fmt(float(s.hazard_distance)),
         "goal_tolerance": fmt(float(s.goal_tolerance)),
+        "episode_end": EPISODE_END[reach_and_stay].format(time_limit=fmt(float(s.time_limit)), n_steps=s.n_steps),
     }
 
 
@@ -220,8 +237,8 @@ def system_prompt() -> str:
     return render("system")
 
 
-def task_prompt(scenario=None) -> str:
-    return render("task", **task_values(scenario))
+def task_prompt(scenario=None, reach_and_stay: bool = False) -> str:
+    return render("task", **task_values(scenario, reach_and_stay))
 
 
 def observation_prompt() -> str:
@@ -233,15 +250,15 @@ def output_format_prompt() -> str:
     return render("output_format")
 
 
-def initial_prompt(scenario=None) -> str:
+def initial_prompt(scenario=None, reach_and_stay: bool = False) -> str:
     """Algorithm 1, first message: task, observation classes, output format; start from reaching the goal."""
-    return render("initial", task=task_prompt(scenario), observation=observation_prompt(),
+    return render("initial", task=task_prompt(scenario, reach_and_stay), observation=observation_prompt(),
                   output_format=output_format_prompt())
 
 
 def feedback_prompt(*, iteration: int, metrics: Mapping | None, components: Mapping | None,
                     history: Sequence[Mapping] | None, reward_source: str, evaluation: str | None = None,
-                    scenario=None) -> str:
+                    scenario=None, reach_and_stay: bool = False) -> str:
     """Algorithm 2 feedback: metrics, component statistics, ALL earlier iterations, the requirements restated.
 
     `evaluation` says what was evaluated (e.g. "20 episodes of the complex scenario"); default from metrics["episodes"].
@@ -251,7 +268,7 @@ def feedback_prompt(*, iteration: int, metrics: Mapping | None, components: Mapp
         evaluation = f"{n} evaluation episodes" if n else "evaluation episodes"
     return render("feedback", iteration=iteration, evaluation=evaluation, reward_source=reward_source.strip(),
                   metrics_table=metrics_table(metrics), components_table=components_table(components),
-                  history_table=history_table(history), task=task_prompt(scenario),
+                  history_table=history_table(history), task=task_prompt(scenario, reach_and_stay),
                   output_format=output_format_prompt())
 
 

@@ -183,6 +183,17 @@ def with_active_obstacles(cfg: ScenarioConfig, ep: Episode, active: int) -> Epis
     return replace(ep, obstacle_start=start, obstacle_end=end, obstacle_speed=speed)
 
 
+def with_start_fraction(ep: Episode, fraction: float) -> Episode:
+    """The episode with each robot starting `fraction` of the way from its goal to its drawn start.
+
+    The distance curriculum of training (a reverse curriculum, Florensa et al. 2017): at 0 the team
+    starts on its goals, at 1 on the scenario's start line; obstacles stay where they were drawn.
+    """
+    if fraction >= 1.0:
+        return ep
+    return replace(ep, starts=ep.goals + max(fraction, 0.0) * (ep.starts - ep.goals))
+
+
 def _assign_without_crossing(starts: np.ndarray, goals: np.ndarray) -> np.ndarray:
     """Reorder goals so that the robots' straight paths do not cross.
 

@@ -26,7 +26,7 @@ from fcca_mj import formation as fm
 from fcca_mj.metrics import EpisodeMetrics
 from fcca_mj.observe import (K_OBSTACLES, AgentObs, EventObs, FormationObs, ObstacleObs, PreviousObs, RewardObs,
                              global_state, nearest_obstacles, policy_inputs)
-from fcca_mj.scenario import Episode, ScenarioConfig, with_active_obstacles
+from fcca_mj.scenario import Episode, ScenarioConfig, with_active_obstacles, with_start_fraction
 from fcca_mj.sim import make_sim
 
 RewardFn = Callable[[RewardObs], tuple[np.ndarray, dict[str, np.ndarray]]]
@@ -41,6 +41,9 @@ def progress_reward(obs: RewardObs) -> tuple[np.ndarray, dict[str, np.ndarray]]:
 
 
 progress_reward.per_agent = True  # every agent's reward depends only on its own rows of obs
+
+
+DISTANCE_LEVELS = 10  # the distance curriculum starts the team 0, 10 %, ..., 100 % of the way out
 
 
 class RewardFailure(RuntimeError):
@@ -99,7 +102,7 @@ def _freeze(obs: RewardObs) -> RewardObs:
 class FCCATask:
     def __init__(self, cfg: ScenarioConfig, tier: str = "planar", n_envs: int = 1, reward_fn: RewardFn | None = None,
                  seed: int | None = None, team_reward: float = 1.0, end_on_collision: bool = True,
-                 episode_seeds: Sequence[int] | None = None):
+                 episode_seeds: Sequence[int] | None = None, end_on_success: bool = True):
         """team_reward: weight of the team mean in each agent's reward (1: fully shared, 0: individual)."""
         if not 0.0 <= team_reward <= 1.0:
             raise ValueError(f"team_reward must be in [0, 1], got {team_reward}")
@@ -112,8 +115,12 @@ class FCCATask:
         self.reward_fn = reward_fn or progress_reward
         self.team_reward = team_reward
         self.end_on_collision = end_on_collision
-        self.active_obstacles = self.m  # fewer: an obstacle curriculum parks the rest (with_active_obstacles)
-        self.episode_obstacles = np.full(n_envs, self.m)  # active obstacles of each env's current episode
+        self.end_on_success = end_on_success  # False: the team reaches its goals and stays (training only)
+        # a training curriculum (`fcca_mj.train.Curriculum`) eases new episodes below its last level:
+        # "obstacles" parks all but `level` obstacles, "distance" starts the team level / levels of the way
+        self.curriculum = "none"
+        self.levels = self.level = 0
+        self.episode_level = np.zeros(n_envs, dtype=int)  # the level each env's current episode started at
         self.rng = np.random.default_rng(seed)
         self._episode_seeds = list(episode_seeds) if episode_seeds is not None else None
         # per env: the goal shape in the robots' assigned order (goals are matched to robots per episode)
@@ -148,8 +155,8 @@ class FCCATask:
         ids = list(range(self.n_envs)) if env_ids is None else list(env_ids)
         seeds = [self.next_episode_seed() for _ in ids] if seeds is None else list(seeds)
         eps = [self.cfg.sample(s) for s in seeds]
-        if self.active_obstacles < self.m:
-            eps = [with_active_obstacles(self.cfg, ep, self.active_obstacles) for ep in eps]
+        if self.level < self.levels:
+            eps = [self._eased(ep) for ep in eps]
         self.sim.reset(ids, eps)
         for i, ep in zip(ids, eps):
             self.episodes[i] = ep
@@ -157,7 +164,7 @@ class FCCATask:
             self._desired_lap[i] = fm.desired_laplacian(ep.goals)
             self._desired_rel[i] = (ep.goals[None] - ep.goals[:, None])[self._others].reshape(self.n, self.n - 1, 2)
         idx = np.asarray(ids)
-        self.episode_obstacles[idx] = min(self.active_obstacles, self.m)
+        self.episode_level[idx] = self.level
         self.step_count[idx] = 0
         pos = self.sim.robot_pos()[idx]
         self._prev_dist[idx] = np.linalg.norm(self.goals[idx] - pos, axis=-1)
@@ -172,6 +179,17 @@ class FCCATask:
         for v in self._acc.values():
             v[idx] = 0.0
         self.last_obs = self._observe(np.zeros((self.n_envs, self.n), dtype=bool), self._in_hazard.any(-1))
+
+    def set_curriculum(self, kind: str, level: int | None = None) -> None:
+        """Choose the curriculum ("none", "obstacles", "distance") and its level (None: the first)."""
+        self.curriculum = kind
+        self.levels = {"none": 0, "obstacles": self.m, "distance": DISTANCE_LEVELS}[kind]
+        self.level = 0 if level is None else min(level, self.levels)
+
+    def _eased(self, ep: Episode) -> Episode:
+        if self.curriculum == "obstacles":
+            return with_active_obstacles(self.cfg, ep, self.level)
+        return with_start_fraction(ep, self.level / self.levels)
 
     # -- actions ----------------------------------------------------------------------------------------
     def clean_actions(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -229,7 +247,8 @@ class FCCATask:
 
         unstable = self.sim.unstable()
         out = left_arena.any(-1)
-        terminated = all_reached | unstable | out | (self._collided if self.end_on_collision else False)
+        terminated = ((all_reached if self.end_on_success else False) | unstable | out
+                      | (self._collided if self.end_on_collision else False))
         truncated = ~terminated & (self.step_count >= cfg.n_steps)
         infos = [{"invalid_actions": int(invalid[i]), "unstable": bool(unstable[i]), "success": bool(all_reached[i]),
                   "out_of_bounds": bool(out[i])} for i in range(self.n_envs)]

@@ -49,7 +49,8 @@ class TrainConfig(BaseModel):
     n_envs: int = Field(16, gt=0)
     n_steps: int = Field(128, gt=0, description="rollout length per env slot")
     batch_size: int = Field(1024, gt=0)
-    n_epochs: int = Field(15, gt=0)
+    n_epochs: int = Field(5, gt=0, description="PPO epochs per update (the paper used 15: three times the compute "
+                          "per step, and no faster learning measured here)")
     learning_rate: float = Field(5e-4, gt=0)
     gamma: float = Field(0.99, gt=0, le=1)
     gae_lambda: float = Field(0.95, gt=0, le=1)
@@ -58,9 +59,10 @@ class TrainConfig(BaseModel):
     max_grad_norm: float = Field(0.5, gt=0)
     target_kl: float | None = Field(None, gt=0, description="stop an update's epochs early once the approximate KL "
                                     "to the rollout policy exceeds 1.5 x this (SB3); keeps fine-tuning near a warm start")
-    encoder: Literal["lstm", "deepset", "mlp"] = "lstm"
+    encoder: Literal["lstm", "deepset", "mlp"] = Field(
+        "deepset", description="obstacle encoder of the actor: 'lstm' is the paper's (several times slower to update)")
     critic_input: Literal["global", "global+local"] = Field(
-        "global", description="what the value network reads: the global state (the paper's CTDE critic), or the "
+        "global+local", description="what the value network reads: the global state (the paper's CTDE critic), or the "
         "global state plus the agent's local view (MAPPO's agent-specific state; the actor is the same either way)")
     obstacle_context: bool = Field(False, description="the obstacle encoder sees, with every obstacle, the agent's own "
                                    "goal and velocity and the obstacle's velocity relative to it (see ActorEncoder)")
@@ -70,8 +72,11 @@ class TrainConfig(BaseModel):
     log_std_init: float = Field(-0.5, description="initial log std of the Gaussian policy (SB3's default is 0: "
                                 "std 1 of the unit action, which makes the robots bump into each other at the start)")
     team_reward: float = Field(0.5, ge=0, le=1, description="weight of the team mean in each agent's reward")
-    end_on_collision: bool = Field(False, description="training episodes end at the first collision (evaluation "
+    end_on_collision: bool = Field(True, description="training episodes end at the first collision (evaluation "
                                    "always ends them: success needs no collision either way)")
+    end_on_success: bool = Field(False, description="training episodes end when the team has arrived; false: they go "
+                                 "on to the time limit, so a reward paid while the team is at its goals is paid on "
+                                 "every step it stays there (evaluation always ends at success)")
     eval_every: int = Field(50_000, gt=0, description="environment steps between evaluations")
     eval_episodes: int = Field(20, gt=0)
     patience: int = Field(6, gt=0, description="evaluations without progress before stopping")
@@ -90,14 +95,14 @@ class TrainConfig(BaseModel):
         "continuous", description="'continuous': a velocity in the unit box; 'discrete': the paper's 18 headings x "
         "5 speeds (0.2-1.0 of max speed, no standing still away from the goal; a robot inside the goal tolerance "
         "stops), as the authors' MAPPO trains")
-    curriculum: Literal["none", "obstacles"] = Field(
-        "none", description="'obstacles': start with every obstacle parked in a far corner and activate them one "
-        "by one as training succeeds (see ObstacleCurriculum); evaluation always uses the full scenario")
+    curriculum: Literal["none", "obstacles", "distance"] = Field(
+        "distance", description="ease training episodes and harden them as training succeeds (see Curriculum): "
+        "'obstacles' activates the scenario's obstacles one by one, 'distance' starts the team on its goals and "
+        "moves the start out to the scenario's in tenths; evaluation always uses the full scenario")
     curriculum_threshold: float = Field(0.7, gt=0, le=1, description="training success rate, over the last "
-                                        "curriculum_window episodes at the current level, that activates one more "
-                                        "obstacle")
+                                        "curriculum_window episodes at the current level, that moves to the next")
     curriculum_window: int = Field(100, gt=0, description="training episodes that judge a curriculum level")
-    curriculum_steps: int = Field(500_000, gt=0, description="env steps by which every obstacle is active whatever "
+    curriculum_steps: int = Field(500_000, gt=0, description="env steps by which the last level is reached whatever "
                                   "the success (a linear ramp that bounds the gated one from below)")
 
 
@@ -182,7 +187,7 @@ class TrainMonitor(BaseCallback):
         if new:
             self.log.writerow(["env_steps", "wall_s", "train_success", "train_return", "eval_success",
                                "eval_collision", "eval_time_s", "eval_formation", "policy_loss", "value_loss",
-                               "active_obstacles"])
+                               "curriculum_level"])
 
     def env_steps(self) -> int:
         return self.num_timesteps // self.n_agents
@@ -216,7 +221,7 @@ class TrainMonitor(BaseCallback):
         self.bar.n = min(self.env_steps(), self.cfg.total_steps)
         if self.n_calls % 20 == 0:
             task = self.vec.task
-            extra = {"obstacles": f"{task.active_obstacles}/{task.m}"} if task.active_obstacles < task.m else {}
+            extra = {task.curriculum: f"{task.level}/{task.levels}"} if task.level < task.levels else {}
             self.bar.set_postfix(success=f"{np.mean(self.recent) if self.recent else 0:.2f}",
                                  ret=f"{np.mean(self.recent_returns) if self.recent_returns else 0:.1f}", **extra)
             self.bar.refresh()
@@ -237,7 +242,7 @@ class TrainMonitor(BaseCallback):
         self.log.writerow([self.env_steps(), round(time.perf_counter() - self.t0, 1),
                            np.mean(self.recent) if self.recent else "", np.mean(self.recent_returns) if self.recent_returns else "",
                            m["success_rate"], m["collision_rate"], m["avg_time_s"], m["formation_error"], loss, vloss,
-                           self.vec.task.active_obstacles])
+                           self.vec.task.level])
         self.log_file.flush()
         self.logger.record("eval/success_rate", m["success_rate"])
         self.logger.record("eval/collision_rate", m["collision_rate"])
@@ -245,8 +250,8 @@ class TrainMonitor(BaseCallback):
         if m["success_rate"] >= self.best_success:  # the latest of equals: it has trained longest
             self.best_success, self.best_steps = m["success_rate"], self.env_steps()
             save_policy(self.model, self.run / "best")
-        # the stopping rule judges the full scenario only: during an obstacle curriculum it waits
-        stop = self.rule.update(m["success_rate"], loss) if self.vec.task.active_obstacles >= self.vec.task.m else False
+        # the stopping rule judges the full scenario only: during a curriculum it waits
+        stop = self.rule.update(m["success_rate"], loss) if self.vec.task.level >= self.vec.task.levels else False
         self.checkpoint()
         if stop:
             self.stop_reason = "plateau"
@@ -259,24 +264,26 @@ class TrainMonitor(BaseCallback):
         write_json_atomic(ck / "state.json", {"env_steps": self.env_steps(), "eval_success": self.rule.success,
                                               "eval_loss": self.rule.loss, "best_success": self.best_success,
                                               "best_steps": self.best_steps, "next_eval": self.next_eval,
-                                              "active_obstacles": int(self.vec.task.active_obstacles)})
+                                              "curriculum_level": int(self.vec.task.level)})
 
     def _on_training_end(self) -> None:
         self.bar.close()
         self.log_file.close()
 
 
-class ObstacleCurriculum(BaseCallback):
-    """Activate the scenario's obstacles one by one as the team learns (Algorithm 1's "simple first"
-    inside one run).
+class Curriculum(BaseCallback):
+    """Ease training episodes and harden them level by level as the team learns.
 
-    From scratch on `complex`, a policy that cannot yet avoid obstacles does best by holding the
-    triangle at the start and waiting (moving costs collisions, waiting costs little). Among few
-    obstacles driving to the goal pays at once, and each added obstacle then teaches avoidance to a
-    policy that already drives. One more obstacle becomes active once the training success rate over
-    the last `window` episodes played at the current level reaches `threshold`; a linear ramp to all
-    obstacles at `ramp_steps` bounds the level from below, so a level the policy cannot pass does not
-    hold the run.
+    From scratch on `complex` a policy that has never reached the goal does best by holding the
+    triangle near the start (moving costs collisions and formation error, and the goal's reward is
+    only seen by a team that gets there). Eased episodes make success happen early: with
+    `obstacles` the scenario's obstacles are activated one by one (Algorithm 1's "simple first"
+    inside one run), with `distance` the team starts on its goals and the start moves out to the
+    scenario's start line in tenths (a reverse curriculum, Florensa et al. 2017). The next level
+    comes once the training success rate over the last `window` episodes played at the current level
+    reaches `threshold`; a linear ramp to the last level at `ramp_steps` bounds the level from below,
+    so a level the policy cannot pass does not hold the run. The task applies a level to the
+    episodes that start after it is set (`FCCATask.set_curriculum`).
     """
 
     def __init__(self, vec: FCCAVecEnv, threshold: float, window: int, ramp_steps: int):
@@ -287,31 +294,31 @@ class ObstacleCurriculum(BaseCallback):
 
     @property
     def complete(self) -> bool:
-        return self.task.active_obstacles >= self.task.m
+        return self.task.level >= self.task.levels
 
     def _on_step(self) -> bool:
         if self.complete:
             return True
         task, n = self.task, self.vec.n_agents
-        level = task.active_obstacles
+        level = task.level
         for env in np.flatnonzero(self.locals["dones"][::n]):
             metrics = self.locals["infos"][env * n]["episode_metrics"]
             if self._played_at[env] == level:
                 self.outcomes = (self.outcomes + [metrics.success])[-self.window:]
-        self._played_at = task.episode_obstacles.copy()
+        self._played_at = task.episode_level.copy()
         gated = level + (len(self.outcomes) >= self.window and np.mean(self.outcomes) >= self.threshold)
-        ramp = int(task.m * (self.num_timesteps // n) / self.ramp_steps)
-        new = min(max(gated, ramp), task.m)
+        ramp = int(task.levels * (self.num_timesteps // n) / self.ramp_steps)
+        new = min(max(gated, ramp), task.levels)
         if new != level:
-            task.active_obstacles = new  # episodes that start from now on
+            task.level = new  # episodes that start from now on
             self.outcomes = []
         return True
 
     def _on_rollout_end(self) -> None:
-        self.logger.record("curriculum/obstacles", self.task.active_obstacles)
+        self.logger.record(f"curriculum/{self.task.curriculum}", self.task.level)
 
     def _on_training_start(self) -> None:
-        self._played_at = self.task.episode_obstacles.copy()
+        self._played_at = self.task.episode_level.copy()
 
 
 def set_actor_trainable(policy: CTDEPolicy, trainable: bool) -> None:
@@ -411,13 +418,13 @@ def _train(cfg: TrainConfig, run: Path, scenario, reward_fn, resume: bool, progr
     torch.set_num_threads(cfg.torch_threads)
 
     vec = FCCAVecEnv(scenario, cfg.tier, n_envs=cfg.n_envs, reward_fn=reward_fn, seed=cfg.seed,
-                     team_reward=cfg.team_reward, end_on_collision=cfg.end_on_collision, action_kind=cfg.action_space)
+                     team_reward=cfg.team_reward, end_on_collision=cfg.end_on_collision, action_kind=cfg.action_space,
+                     end_on_success=cfg.end_on_success)
     state = None
-    if cfg.curriculum == "obstacles":
-        vec.task.active_obstacles = 0
+    vec.task.set_curriculum(cfg.curriculum)
     if resume:
         state = json.loads((run / "checkpoints" / "state.json").read_text())
-        vec.task.active_obstacles = state.get("active_obstacles", vec.task.m)
+        vec.task.set_curriculum(cfg.curriculum, state.get("curriculum_level", vec.task.levels))
         env = VecNormalize.load(str(run / "checkpoints" / "vecnormalize.pkl"), vec)
         model = PPO.load(run / "checkpoints" / "policy.zip", env=env, device="cpu",
                          custom_objects={"policy_class": CTDEPolicy}, tensorboard_log=str(run / "tb"))
@@ -431,9 +438,8 @@ def _train(cfg: TrainConfig, run: Path, scenario, reward_fn, resume: bool, progr
         start = 0
     monitor = TrainMonitor(cfg, run, vec, start_steps=start, state=state, progress=progress)
     callbacks = [monitor]
-    if cfg.curriculum == "obstacles":
-        callbacks.append(ObstacleCurriculum(vec, cfg.curriculum_threshold, cfg.curriculum_window,
-                                            cfg.curriculum_steps))
+    if cfg.curriculum != "none":
+        callbacks.append(Curriculum(vec, cfg.curriculum_threshold, cfg.curriculum_window, cfg.curriculum_steps))
     write_json_atomic(run / "status.json", {"state": "running", "env_steps": start})
     t0 = time.perf_counter()
     remaining = cfg.total_steps * vec.n_agents - model.num_timesteps

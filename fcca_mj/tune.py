@@ -545,15 +545,19 @@ def history_entry(rec: dict) -> dict:
 def design_request(cfg: TuneConfig, k: int, j: int, scenario, base: dict | None, records: list[dict]):
     from fcca_mj.designers import DesignRequest
 
+    # the prompt states the episode rule the candidate will be trained under
+    reach_and_stay = not make_config(**cfg.train_overrides).end_on_success
     if base is None:  # iteration 0, or every earlier iteration failed: the initial request (Algorithm 1 start)
-        return dataclasses.replace(DesignRequest.initial(scenario=scenario, candidate=j), iteration=k)
+        return dataclasses.replace(DesignRequest.initial(scenario=scenario, candidate=j, reach_and_stay=reach_and_stay),
+                                   iteration=k)
     n = base["metrics"].get("episodes", cfg.eval_episodes)
     evaluation = f"{n} evaluation episodes of the {base['scenario']} scenario"
     if base["scenario"] != scenario.name:
         evaluation += f" (Algorithm 1 is over: the next reward is trained on the {scenario.name} scenario)"
     return DesignRequest.feedback(iteration=k, metrics=base["metrics"], history=[history_entry(r) for r in records],
                                   previous_source=base["reward_source"], components=base.get("components"),
-                                  evaluation=evaluation, scenario=scenario, candidate=j)
+                                  evaluation=evaluation, scenario=scenario, candidate=j,
+                                  reach_and_stay=reach_and_stay)
 
 
 def design_candidate(cfg: TuneConfig, designer, request, staging: Path) -> None:

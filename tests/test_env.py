@@ -225,3 +225,30 @@ def test_discrete_actions_move_at_the_grid_speed_and_stop_inside_the_goal_tolera
     vec.step(np.tile([0, SPEEDS - 1], (vec.num_envs, 1)))
     after = vec.task.sim.robot_pos()[0]
     assert np.linalg.norm(after[0] - pos[0]) < 1e-4 < 5e-3 < np.linalg.norm(after[1] - pos[1])  # accel-limited
+
+
+def test_reach_and_stay_episodes_go_on_after_success_and_the_start_curriculum_eases_them():
+    from fcca_mj.scenario import with_start_fraction
+
+    cfg = load_scenario("open")
+    ep = cfg.sample(3)
+    half = with_start_fraction(ep, 0.5)
+    np.testing.assert_allclose(half.starts, (ep.starts + ep.goals) / 2)
+    assert with_start_fraction(ep, 1.0) is ep
+    stay = FCCATask(cfg, n_envs=2, seed=0, end_on_success=False)
+    stay.set_curriculum("distance")  # level 0: the team starts on its goals
+    stay.reset()
+    assert stay.level == 0 and stay.levels == 10
+    for _ in range(3):
+        _, comps, term, trunc, infos = stay.step(np.zeros((2, cfg.n_robots, 2)))
+        assert all(i["success"] for i in infos) and not term.any() and not trunc.any()
+    assert stay.episode_metrics(0, False, False).success
+    ends = FCCATask(cfg, n_envs=2, seed=0)  # the default: success is the last step
+    ends.set_curriculum("distance")
+    ends.reset()
+    _, _, term, _, _ = ends.step(np.zeros((2, cfg.n_robots, 2)))
+    assert term.all()
+    stay.set_curriculum("distance", level=10)  # the last level is the scenario itself
+    stay.reset()
+    first = stay.episodes[0]
+    np.testing.assert_allclose(first.starts, cfg.sample(first.seed).starts)

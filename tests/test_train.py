@@ -20,24 +20,16 @@ TINY = dict(n_envs=8, n_steps=64, batch_size=512, n_epochs=4, eval_episodes=8, f
 
 
 @pytest.mark.slow
-def test_short_training_on_open_beats_the_untrained_policy(tmp_path):
-    # progress, a collision penalty and a team arrival bonus; the paper's PPO settings (15 epochs).
-    # About 50k team steps are enough on `open` (goal_only, with no collision term, learns to bump instead)
-    reward = tmp_path / "reward.py"
-    reward.write_text("PER_AGENT = True\n"
-                      "def compute_reward(obs):\n"
-                      "    progress = 5.0 * (obs.previous.goal_distance - obs.agent.goal_distance)\n"
-                      "    collision = -50.0 * obs.events.collision\n"
-                      "    goal = 20.0 * obs.events.all_reached\n"
-                      "    return progress + collision + goal, {'progress': progress, 'collision': collision}\n")
-    # this reward has no per-step penalty to escape, so episodes may end at the first collision
-    cfg = make_config(reward=str(reward), scenario="open", total_steps=50_000, eval_every=25_000,
-                      patience=50, eval_episodes=8, final_eval_episodes=20, end_on_collision=True)
+def test_the_default_recipe_learns_open_with_the_human_reward(tmp_path):
+    # `fcca-mj train`'s defaults (the shipped human reward, the distance curriculum, reach-and-stay
+    # episodes): 50k team steps take the team from 0 % to most episodes on `open`
+    cfg = make_config(scenario="open", total_steps=50_000, eval_every=25_000, eval_episodes=8,
+                      final_eval_episodes=20)
     status = train(cfg, tmp_path / "run", progress=False)
     assert status["state"] == "finished"
     trained = json.loads((tmp_path / "run" / "eval.json").read_text())["metrics"]
     components = json.loads((tmp_path / "run" / "components.json").read_text())
-    assert set(components) == {"progress", "collision"} and components["progress"] > 0
+    assert set(components) == {"avoidance", "formation", "navigation", "goal"} and components["goal"] > 0
     # the untrained policy on the same evaluation episodes
     from stable_baselines3 import PPO
 
@@ -153,15 +145,15 @@ def test_plateau_rule():
     assert not waiting.update(0.05, -0.01)  # its first success starts the count
 
 
-def test_obstacle_curriculum_adds_an_obstacle_when_the_level_is_passed_and_never_lags_the_ramp():
+def test_curriculum_moves_on_when_the_level_is_passed_and_never_lags_the_ramp():
     from fcca_mj.env import FCCAVecEnv
     from fcca_mj.metrics import EpisodeMetrics
-    from fcca_mj.train import ObstacleCurriculum
+    from fcca_mj.train import Curriculum
 
     vec = FCCAVecEnv("complex", n_envs=4, seed=0)
-    vec.task.active_obstacles = 0
+    vec.task.set_curriculum("obstacles")
     vec.reset()
-    cur = ObstacleCurriculum(vec, threshold=0.5, window=4, ramp_steps=10**9)
+    cur = Curriculum(vec, threshold=0.5, window=4, ramp_steps=10**9)
     cur.num_timesteps = 0
     cur._on_training_start()
     n = vec.n_agents
@@ -183,32 +175,34 @@ def test_obstacle_curriculum_adds_an_obstacle_when_the_level_is_passed_and_never
             vec.task.reset(list(range(len(successes))))
 
     finish([False, False, True, False])  # 1 of 4 at level 0: stays
-    assert vec.task.active_obstacles == 0
+    assert vec.task.level == 0
     finish([True, True, True, True])  # the last 4 episodes: 4 of 4
-    assert vec.task.active_obstacles == 1
-    assert vec.task.episode_obstacles[:4].tolist() == [1, 1, 1, 1]
+    assert vec.task.level == 1
+    assert vec.task.episode_level[:4].tolist() == [1, 1, 1, 1]
+    assert sum(vec.task.episodes[0].obstacle_speed > 0) <= 1  # one obstacle active, the others parked
     finish([True, True])  # episodes that were still running at level 0 do not judge level 1
     finish([True, True])
-    assert vec.task.active_obstacles == 1
+    assert vec.task.level == 1
     cur.ramp_steps = 700
     cur.num_timesteps = 400 * n  # 400 of 700 env steps: the ramp puts 4 of 7 obstacles on
     finish([])
-    assert vec.task.active_obstacles == 4 and not cur.complete
+    assert vec.task.level == 4 and not cur.complete
     cur.num_timesteps = 700 * n
     finish([])
-    assert vec.task.active_obstacles == 7 and cur.complete
+    assert vec.task.level == 7 and cur.complete
 
 
-def test_a_curriculum_run_ends_on_the_full_scenario_and_resumes_at_its_level(tmp_path):
-    cfg = make_config(scenario="simple", total_steps=4096, eval_every=2048, curriculum="obstacles",
+@pytest.mark.parametrize("curriculum,levels", [("obstacles", 3), ("distance", 10)])
+def test_a_curriculum_run_ends_on_the_full_scenario_and_resumes_at_its_level(tmp_path, curriculum, levels):
+    cfg = make_config(scenario="simple", total_steps=4096, eval_every=2048, curriculum=curriculum,
                       curriculum_steps=3000, **TINY)
     status = train(cfg, tmp_path / "run", progress=False)
     assert status["state"] == "finished"
     rows = (tmp_path / "run" / "train_log.csv").read_text().splitlines()
-    levels = [int(r.split(",")[-1]) for r in rows[1:]]
-    assert levels == sorted(levels) and levels[-1] == 3  # simple has 3 obstacles: all on by the ramp's end
+    logged = [int(r.split(",")[-1]) for r in rows[1:]]
+    assert logged == sorted(logged) and logged[-1] == levels  # the last level by the ramp's end
     state = json.loads((tmp_path / "run" / "checkpoints" / "state.json").read_text())
-    assert state["active_obstacles"] == 3
+    assert state["curriculum_level"] == levels
 
 
 def test_sigterm_checkpoints_and_marks_the_run_interrupted(tmp_path):
