@@ -722,7 +722,9 @@ def tune(cfg: TuneConfig, root: str | Path | None = None, resume: bool = False, 
             transfer = ({"from": init_from, "from_scenario": base_train, "to_scenario": train_scenario}
                         if warm and base_train != train_scenario else None)
             n_cand = 1 if (k == 0 and cfg.start_reward) else cfg.candidates
-            train_kwargs = {"final_eval_episodes": cfg.eval_episodes, **cfg.train_overrides,
+            # a warm-started candidate already drives to the goal: it trains on the full scenario at once
+            train_kwargs = {"final_eval_episodes": cfg.eval_episodes, **({"curriculum": "none"} if init_from else {}),
+                            **cfg.train_overrides,
                             **(cfg.warm_train_overrides if warm else {}), "scenario": train_scenario,
                             "tier": cfg.tier, "total_steps": cfg.total_steps,
                             "seed": cfg.seed + k, "init_from": init_from}

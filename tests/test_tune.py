@@ -333,7 +333,7 @@ def test_warm_train_overrides_apply_only_to_the_iterations_that_warm_start(tmp_p
     real_train, seen = tune_mod.train, {}
 
     def spy(tc, out, resume=False, progress=True):
-        seen[Path(out).parent.name] = (tc.learning_rate, tc.init_from)
+        seen[Path(out).parent.name] = (tc.learning_rate, tc.init_from, tc.curriculum)
         return real_train(tc, out, resume=resume, progress=progress)
 
     monkeypatch.setattr(tune_mod, "train", spy)
@@ -342,8 +342,10 @@ def test_warm_train_overrides_apply_only_to_the_iterations_that_warm_start(tmp_p
     tune(cfg, root=tmp_path / "rewards", log=lambda *_: None)
     from fcca_mj.train import TrainConfig
 
-    assert seen["iter_0"] == (TrainConfig.model_fields["learning_rate"].default, None)  # plain settings
+    defaults = TrainConfig.model_fields
+    assert seen["iter_0"] == (defaults["learning_rate"].default, None, defaults["curriculum"].default)  # plain
     assert seen["iter_1"][0] == 1e-4 and seen["iter_1"][1].endswith("iter_0/cand_0/policy.zip")
+    assert seen["iter_1"][2] == "none"  # a warm-started candidate already drives: no curriculum
     stored = json.loads((tmp_path / "rewards/warm/run.json").read_text())["config"]
     assert stored["warm_train_overrides"] == {"learning_rate": 1e-4}  # kept for --resume
     with pytest.raises(TuneError, match="warm_train_overrides may not set seed"):
