@@ -25,7 +25,12 @@ file goes through three gates before it is used:
    namespace holding only the whitelisted names, ``compute_reward`` is called on
    several `sample_reward_obs` draws plus edge cases (nothing nearby, at rest
    at the goal, in contact), and refused on a wrong return type or shape,
-   NaN/inf, an exception, or a mean call time over ``time_limit_s``.
+   NaN/inf, an exception, or a mean call time over ``time_limit_s``. This first run happens in a
+   forked child process with memory, CPU and wall-clock limits (`fcca_mj.reward_isolation`), so a
+   crash, a hang inside one C call or a memory bomb becomes a refusal, not the caller's death.
+
+Every call is bounded: the ``_tick_`` deadline, a SIGPROF timer in the main thread, and size and work
+caps (`RewardLimit`) on every whitelisted operation whose cost is not bounded by its inputs.
 
 The run-time guards are the real sandbox (the static pass can be fooled by
 aliasing, e.g. ``a = np; a.load``, but the guard refuses ``load`` on the numpy
@@ -40,6 +45,9 @@ import dataclasses
 import difflib
 import math
 import operator
+import re
+import signal
+import sys
 import threading
 import time
 import types
@@ -53,6 +61,7 @@ from RestrictedPython.transformer import IOPERATOR_TO_STR, RestrictingNodeTransf
 
 from fcca_mj import REWARDS
 from fcca_mj.observe import OBS_CLASSES, RewardObs, sample_reward_obs
+from fcca_mj.reward_isolation import MEMORY_LIMIT_BYTES, validate_isolated
 
 __all__ = [
     "RewardRejected", "RewardError", "RewardFunction", "check_source", "compile_reward", "load_reward",
@@ -62,11 +71,18 @@ __all__ = [
 
 TEMPLATE_PATH = REWARDS / "template" / "reward.py"
 MAX_SOURCE_CHARS = 100_000
-MAX_ARRAY_ELEMENTS = 10_000  # cap on arrays built by np.zeros/ones/full/empty/arange/linspace/eye/identity/broadcast_to
-MAX_OPERAND = 1_000_000  # cap on operands of dot/matmul/einsum/linalg and on the output of outer/diag
-MAX_SEQUENCE = 100_000  # cap on `[0] * n`, `"a" * n` and range()
-MAX_INT_BITS = 10_000  # cap on the result of int ** int and int << int
+# Size and work limits. A single C call cannot be interrupted by the time limit, so every whitelisted
+# operation whose work or result is not bounded by its inputs is checked before it runs (`RewardLimit`).
+MAX_ARRAY_ELEMENTS = 10_000  # arrays built from a shape: np.zeros/ones/full/empty/arange/linspace/eye/identity/broadcast_to
+MAX_RESULT = 1_000_000  # elements of an array built from others: broadcasting (operators, ufuncs, indexing), outer, diag
+MAX_OPERAND = MAX_RESULT  # (old name)
+MAX_INPUT = 4 * MAX_RESULT  # elements all arguments of one numpy call hold together (np.concatenate of many arrays, ...)
+MAX_WORK = 100_000_000  # multiply-adds of dot/matmul/einsum, bounded by the product of the operand sizes
+MAX_FACTORIZATION = 10_000_000  # np.linalg factorizations: elements x matrix dimension (a 100 x 100 matrix: 1e6)
+MAX_SEQUENCE = 100_000  # cap on `[0] * n`, `"a" * n`, `l + l`, list.extend and range()
+MAX_INT_BITS = 10_000  # cap on the result of int ** int, int * int, int << int and math.prod of ints
 N_SAMPLE_SEEDS = 6
+N_SAMPLE_CALLS = (N_SAMPLE_SEEDS + 3) * 4  # at most, PER_AGENT check included (bounds the validation's CPU)
 HARD_LIMIT_FACTOR = 10.0  # a single call is interrupted after max(HARD_LIMIT_FACTOR x time_limit_s, HARD_LIMIT_MIN_S)
 HARD_LIMIT_MIN_S = 0.25  # of CPU time
 _clock = time.thread_time  # CPU time of the calling thread: not inflated by other processes on a busy machine
@@ -106,6 +122,13 @@ class RewardTimeout(BaseException):
 
     A BaseException: the sandbox provides no name that can catch it (no bare ``except:``, no
     ``BaseException``), so loaded code cannot swallow it.
+    """
+
+
+class RewardLimit(BaseException):
+    """A sandbox size or work limit, raised before the operation runs (rule ``size-limit``).
+
+    A BaseException for the same reason as `RewardTimeout`: the file cannot catch it and go on.
     """
 
 
@@ -166,36 +189,125 @@ def _limited_range(*args):
     """range() of at most MAX_SEQUENCE elements (list(range(10**9)) would exhaust memory before any deadline)."""
     r = range(*args)
     if len(r) > MAX_SEQUENCE:
-        raise ValueError(f"range() of {len(r)} elements; at most {MAX_SEQUENCE} are allowed in a reward file")
+        raise RewardLimit(f"range() of {len(r)} elements; at most {MAX_SEQUENCE} are allowed in a reward file")
     return r
 
 
 # Single C-level operations cannot be interrupted by the deadline; these guard the ones that can take
-# minutes or exhaust memory from a one-line expression. The policy routes `*`, `**` and `<<` through them.
+# minutes or exhaust memory from a one-line expression. The policy routes the binary operators, single
+# comparisons and subscripts through them; each has a fast path for the small operands rewards use.
 _SEQUENCES = (str, bytes, list, tuple)
 _INTS = (int, np.integer)
+
+
+def _check_broadcast(a, b, what: str) -> None:
+    """Two arrays broadcast against each other (a[:, None] - b[None, :]) into at most MAX_RESULT elements."""
+    if type(a) is np.ndarray and type(b) is np.ndarray and a.size * b.size > MAX_RESULT:
+        _check_result_size([a.shape, b.shape], what)
+
+
+def _check_result_size(shapes, what: str) -> None:
+    try:
+        n = math.prod(np.broadcast_shapes(*shapes))
+    except ValueError:
+        return  # they do not broadcast: numpy raises its own error
+    if n > MAX_RESULT:
+        raise RewardLimit(f"{what} would build {n} elements by broadcasting; at most {MAX_RESULT} are allowed")
+
+
+def _check_int_bits(bits: int, what: str) -> None:
+    if bits > MAX_INT_BITS:
+        raise RewardLimit(f"{what} of about {bits} bits; at most {MAX_INT_BITS} are allowed (use floats)")
 
 
 def _guarded_mul(a, b):
     if isinstance(a, _SEQUENCES) or isinstance(b, _SEQUENCES):
         seq, k = (a, b) if isinstance(a, _SEQUENCES) else (b, a)
         if isinstance(k, _INTS) and len(seq) * int(k) > MAX_SEQUENCE:
-            raise ValueError(f"repeating a sequence to {len(seq) * int(k)} elements; at most {MAX_SEQUENCE} are "
-                             "allowed")
+            raise RewardLimit(f"repeating a sequence to {len(seq) * int(k)} elements; at most {MAX_SEQUENCE} are "
+                              "allowed")
+    elif type(a) is int and type(b) is int:  # x = x * x doubles the digits each time
+        _check_int_bits(a.bit_length() + b.bit_length(), "an integer product")
+    else:
+        _check_broadcast(a, b, "`*`")
     return a * b
 
 
+def _guarded_add(a, b):
+    if isinstance(a, _SEQUENCES) and isinstance(b, _SEQUENCES):  # l = l + l doubles the length each time
+        if len(a) + len(b) > MAX_SEQUENCE:
+            raise RewardLimit(f"concatenating sequences to {len(a) + len(b)} elements; at most {MAX_SEQUENCE} "
+                              "are allowed")
+    else:
+        _check_broadcast(a, b, "`+`")
+    return a + b
+
+
+def _guarded_mod(a, b):
+    if isinstance(a, (str, bytes)):  # "%0999999999d" % 1 builds a gigabyte
+        raise RewardLimit("`%` string formatting is not available in a reward file (nothing is printed)")
+    _check_broadcast(a, b, "`%`")
+    return a % b
+
+
+def _guarded_matmul(a, b):
+    n = float(np.size(a)) * float(np.size(b))
+    if n > MAX_WORK:
+        raise RewardLimit(f"`@` on operands of {np.size(a)} and {np.size(b)} elements; at most {MAX_WORK} "
+                          "elements multiplied together are allowed")
+    return a @ b
+
+
+def _broadcasting(op, symbol: str):
+    def guarded(a, b):
+        _check_broadcast(a, b, f"`{symbol}`")
+        return op(a, b)
+    return guarded
+
+
 def _guarded_pow(a, b, *mod):
-    if isinstance(a, _INTS) and isinstance(b, _INTS) and not mod and b > 0 and abs(int(a)) > 1 \
-            and int(b) * math.log2(abs(int(a))) > MAX_INT_BITS:
-        raise ValueError(f"an integer power of more than {MAX_INT_BITS} bits; use floats (e.g. 2.0 ** n)")
+    if isinstance(a, _INTS) and isinstance(b, _INTS) and not mod and b > 0 and abs(int(a)) > 1:
+        _check_int_bits(math.ceil(int(b) * math.log2(abs(int(a)))), "an integer power")
+    _check_broadcast(a, b, "`**`")
     return pow(a, b, *mod)
 
 
 def _guarded_lshift(a, b):
-    if isinstance(a, _INTS) and isinstance(b, _INTS) and int(b) > MAX_INT_BITS:
-        raise ValueError(f"an integer shift of more than {MAX_INT_BITS} bits")
+    if isinstance(a, _INTS) and isinstance(b, _INTS):
+        _check_int_bits(int(b) + int(a).bit_length(), "an integer shift")
+    _check_broadcast(a, b, "`<<`")
     return a << b
+
+
+def _guarded_round(number, ndigits=None):
+    if ndigits is not None and isinstance(ndigits, _INTS) and abs(int(ndigits)) > 400:  # round(5, -10**8): 10**1e8
+        raise RewardLimit(f"round() to {ndigits} digits; at most 400 are allowed")
+    return round(number, ndigits) if ndigits is not None else round(number)
+
+
+_BINOPS = {
+    ast.Add: ("_add_", _guarded_add), ast.Mult: ("_mul_", _guarded_mul), ast.Pow: ("_pow_", _guarded_pow),
+    ast.LShift: ("_lshift_", _guarded_lshift), ast.Mod: ("_mod_", _guarded_mod),
+    ast.MatMult: ("_matmul_", _guarded_matmul),
+    ast.Sub: ("_sub_", _broadcasting(operator.sub, "-")), ast.Div: ("_div_", _broadcasting(operator.truediv, "/")),
+    ast.FloorDiv: ("_floordiv_", _broadcasting(operator.floordiv, "//")),
+    ast.BitAnd: ("_and_", _broadcasting(operator.and_, "&")), ast.BitOr: ("_or_", _broadcasting(operator.or_, "|")),
+    ast.BitXor: ("_xor_", _broadcasting(operator.xor, "^")),
+    ast.RShift: ("_rshift_", _broadcasting(operator.rshift, ">>")),
+}
+_COMPARES = {
+    ast.Lt: ("_lt_", _broadcasting(operator.lt, "<")), ast.LtE: ("_le_", _broadcasting(operator.le, "<=")),
+    ast.Gt: ("_gt_", _broadcasting(operator.gt, ">")), ast.GtE: ("_ge_", _broadcasting(operator.ge, ">=")),
+    ast.Eq: ("_eq_", _broadcasting(operator.eq, "==")), ast.NotEq: ("_ne_", _broadcasting(operator.ne, "!=")),
+}
+_OPERATOR_GUARDS = {name: fn for name, fn in (*_BINOPS.values(), *_COMPARES.values())}
+
+
+def _guarded_prod(iterable, *, start=1):
+    values = list(iterable)
+    bits = sum(v.bit_length() for v in values if type(v) is int) + (start.bit_length() if type(start) is int else 0)
+    _check_int_bits(bits, "math.prod of integers")
+    return math.prod(values, start=start)
 
 
 _EXCEPTIONS = ("ArithmeticError", "AssertionError", "Exception", "FloatingPointError", "IndexError", "KeyError",
@@ -207,6 +319,16 @@ _BUILTINS = {name: getattr(_py_builtins, name) for name in (
     "zip", *_EXCEPTIONS)}
 _BUILTINS["range"] = _limited_range
 _BUILTINS["pow"] = _guarded_pow
+_BUILTINS["round"] = _guarded_round
+
+
+def _numpy_import(name, globals=None, locals=None, fromlist=(), level=0):
+    """The sandbox's `__import__`: numpy's C code imports its own modules lazily through the caller's
+    builtins (the first `np.subtract.outer`, an AxisError); without an `__import__` that crashed the
+    process. Only already-imported numpy modules are returned; a file cannot name `__import__` itself."""
+    if level == 0 and (name == "numpy" or name.startswith("numpy.")) and name in sys.modules:
+        return sys.modules[name] if fromlist else sys.modules["numpy"]
+    raise ImportError(f"numpy tried to import {name!r}, which is not available in a reward file")
 BUILTIN_NAMES = frozenset(_BUILTINS) | {"None", "True", "False"}
 PROVIDED_NAMES = BUILTIN_NAMES | {"np", "math"}
 
@@ -259,14 +381,113 @@ class _Namespace:
         return f"<sandboxed {self._label}>"
 
 
-def _sized(fn, size_of, limit: int = MAX_ARRAY_ELEMENTS, what: str = "build"):
-    def wrapper(*args, **kwargs):
+def _sized(size_of, limit: int = MAX_ARRAY_ELEMENTS, what: str = "build"):
+    """A check for `_checked`: size_of(*args, **kwargs) (elements built, or work) is at most limit."""
+    def check(label, *args, **kwargs):
         n = size_of(*args, **kwargs)
         if n > limit:
-            raise ValueError(f"np.{fn.__name__} would {what} {n:.0f} elements; at most {limit} are allowed")
-        return fn(*args, **kwargs)
-    wrapper.__name__ = fn.__name__
+            raise RewardLimit(f"{label} would {what} {n:.0f} elements; at most {limit} are allowed")
+    return check
+
+
+def _elements(x, depth: int = 0) -> int:
+    """Elements an argument holds (nested lists counted through; a scalar is 1)."""
+    if type(x) is np.ndarray:
+        return x.size
+    if isinstance(x, (list, tuple)) and depth < 32:
+        return sum(_elements(v, depth + 1) for v in x)
+    if isinstance(x, (str, bytes)):  # np.array([s] * n) holds n x len(s) characters
+        return max(1, len(x))
+    return 1
+
+
+def _check_inputs(label: str, args, kwargs) -> None:
+    n = sum(_elements(a) for a in args) + sum(_elements(v) for v in kwargs.values())
+    if n > MAX_INPUT:
+        raise RewardLimit(f"{label} on arguments of {n} elements in all; at most {MAX_INPUT} are allowed")
+
+
+def _check_not_object(label: str, out) -> None:
+    # object arrays hold Python ints, whose arithmetic inside numpy no guard sees; string and void arrays
+    # can be gigabytes per element
+    if type(out) is np.ndarray and out.dtype.kind not in _NUMERIC_KINDS:
+        raise RewardLimit(f"{label} built an array of dtype {out.dtype}; only numeric and boolean arrays are "
+                          "allowed")
+
+
+_NUMERIC_KINDS = "biufc"
+_DTYPE_ARGUMENT = {"zeros": 1, "ones": 1, "empty": 1, "full": 2, "array": 1, "asarray": 1, "asanyarray": 1,
+                   "ascontiguousarray": 1, "zeros_like": 1, "ones_like": 1, "empty_like": 1, "full_like": 2}
+
+
+def _check_dtype(label: str, dtype) -> None:
+    """A dtype asked for (before anything is allocated): numeric, at most 16 bytes per element."""
+    if dtype is None:
+        return
+    try:
+        dt = np.dtype(dtype)
+    except TypeError:
+        return  # numpy raises its own error
+    if dt.kind not in _NUMERIC_KINDS or dt.itemsize > 16:
+        raise RewardLimit(f"{label} with dtype {dt}; only numeric and boolean dtypes are allowed")
+
+
+def _checked(fn, label: str, check=None, elementwise: bool = False, dtype_at: int | None = None):
+    """fn behind the checks every numpy call gets: the total input size, the dtype asked for, the broadcast
+    result size of elementwise functions, an extra `check`, and only numeric arrays out."""
+    def wrapper(*args, **kwargs):
+        _check_inputs(label, args, kwargs)
+        _check_dtype(label, kwargs.get("dtype"))
+        if dtype_at is not None and len(args) > dtype_at:
+            _check_dtype(label, args[dtype_at])
+        if elementwise:
+            _check_elementwise(label, args)
+        if check is not None:
+            check(label, *args, **kwargs)
+        out = fn(*args, **kwargs)
+        _check_not_object(label, out)
+        return out
+    wrapper.__name__ = getattr(fn, "__name__", label)
+    wrapper.__doc__ = getattr(fn, "__doc__", None)
     return wrapper
+
+
+def _check_elementwise(label: str, args) -> None:
+    arrays = [a for a in args if type(a) is np.ndarray]
+    if len(arrays) > 1 and math.prod(a.size for a in arrays) > MAX_RESULT:
+        _check_result_size([a.shape for a in arrays], label)
+
+
+class _Ufunc:
+    """A numpy ufunc with the size checks (also on .outer, .reduce and .accumulate); nothing else exposed."""
+
+    __slots__ = ("_fn", "_label")
+
+    def __init__(self, fn: np.ufunc, label: str):
+        self._fn, self._label = fn, label
+
+    def __call__(self, *args, **kwargs):
+        _check_inputs(self._label, args, kwargs)
+        _check_dtype(self._label, kwargs.get("dtype"))
+        _check_elementwise(self._label, args)
+        out = self._fn(*args, **kwargs)
+        _check_not_object(self._label, out)
+        return out
+
+    def outer(self, a, b, **kwargs):
+        n = float(np.size(a)) * float(np.size(b))
+        if n > MAX_RESULT:
+            raise RewardLimit(f"{self._label}.outer would build {n:.0f} elements; at most {MAX_RESULT} are allowed")
+        return _checked(self._fn.outer, f"{self._label}.outer")(a, b, **kwargs)
+
+    def reduce(self, *args, **kwargs):
+        return _checked(self._fn.reduce, f"{self._label}.reduce")(*args, **kwargs)
+
+    def accumulate(self, *args, **kwargs):
+        return _checked(self._fn.accumulate, f"{self._label}.accumulate")(*args, **kwargs)
+
+    def __repr__(self):
+        return f"<sandboxed {self._label}>"
 
 
 def _shape_size(shape, *args, **kwargs):
@@ -287,33 +508,98 @@ def _like_size(prototype, *args, shape=None, **kwargs):
     return _shape_size(shape) if shape is not None else float(np.size(prototype))
 
 
-def _operand_size(*args, **kwargs):
-    return float(max((np.size(a) for a in args if not isinstance(a, str)), default=0))
+def _operand_product(*args, **kwargs):
+    """An upper bound on the multiply-adds of dot/matmul/einsum: every index runs over some operand's axis."""
+    return math.prod(float(np.size(a)) for a in args if not isinstance(a, str))
+
+
+def _factorization_work(a, *args, **kwargs):
+    """O(n^3) per n x n matrix: elements x n."""
+    return float(np.size(a)) * (np.shape(a)[-1] if np.ndim(a) else 1)
+
+
+def _norm_work(x, ord=None, *args, **kwargs):
+    # the spectral and nuclear matrix norms run an SVD; the others are linear (the input cap bounds them)
+    return _factorization_work(x) if np.ndim(x) >= 2 and ord in (2, -2, "nuc") else 0.0
+
+
+def _selected_shapes(condlist, choicelist, *args, **kwargs):
+    return math.prod(np.broadcast_shapes(*(np.shape(x) for x in [*condlist, *choicelist])))
+
+
+def _diff_order(a, n=1, *args, **kwargs):
+    return float(n)  # np.diff loops n times in Python
+
+
+# numpy members whose result can exceed their inputs, or whose work grows faster than their inputs
+_ELEMENTWISE = frozenset({"where", "clip", "isclose", "allclose"})
+
+
+def _numpy_checks() -> dict[str, Any]:
+    checks = {name: _sized(_shape_size) for name in ("zeros", "ones", "empty", "full")}
+    checks |= {name: _sized(_like_size) for name in ("zeros_like", "ones_like", "full_like", "empty_like")}
+    checks["arange"] = _sized(_arange_size)
+    checks["linspace"] = _sized(lambda start, stop, num=50, *a, **k: float(num))
+    checks["eye"] = _sized(lambda n, m=None, *a, **k: float(n) * float(n if m is None else m))
+    checks["identity"] = _sized(lambda n, *a, **k: float(n) ** 2)
+    checks["broadcast_to"] = _sized(lambda array, shape, *a, **k: _shape_size(shape))
+    checks["broadcast_arrays"] = _sized(lambda *arrays, **k: math.prod(np.broadcast_shapes(
+        *(np.shape(a) for a in arrays))), MAX_RESULT)  # views, but every later pass walks all their elements
+    checks["diag"] = _sized(lambda v, k=0: (np.size(v) + abs(k)) ** 2 if np.ndim(v) == 1 else np.size(v), MAX_RESULT)
+    checks["outer"] = _sized(lambda a, b, *x, **k: float(np.size(a)) * np.size(b), MAX_RESULT)
+    checks["select"] = _sized(_selected_shapes, MAX_RESULT)
+    checks["diff"] = _sized(_diff_order, 1000, "take differences of order")
+    for name in ("dot", "vdot", "inner", "matmul", "einsum", "cross"):
+        checks[name] = _sized(_operand_product, MAX_WORK, "multiply together")
+    return checks
 
 
 def _build_numpy() -> _Namespace:
-    members = {name: getattr(np, name) for name in NUMPY_NAMES if name != "linalg" and hasattr(np, name)}
-    for name in ("zeros", "ones", "empty", "full"):
-        members[name] = _sized(getattr(np, name), _shape_size)
-    members["arange"] = _sized(np.arange, _arange_size)
-    members["linspace"] = _sized(np.linspace, lambda start, stop, num=50, *a, **k: float(num))
-    members["eye"] = _sized(np.eye, lambda n, m=None, *a, **k: float(n) * float(n if m is None else m))
-    members["identity"] = _sized(np.identity, lambda n, *a, **k: float(n) ** 2)
-    members["broadcast_to"] = _sized(np.broadcast_to, lambda array, shape, *a, **k: _shape_size(shape))
-    for name in ("zeros_like", "ones_like", "full_like", "empty_like"):
-        members[name] = _sized(getattr(np, name), _like_size)
-    members["diag"] = _sized(np.diag, lambda v, k=0: (np.size(v) + abs(k)) ** 2 if np.ndim(v) == 1 else np.size(v),
-                             MAX_OPERAND)
-    members["outer"] = _sized(np.outer, lambda a, b, *x, **k: float(np.size(a)) * np.size(b), MAX_OPERAND)
-    for name in ("dot", "vdot", "inner", "matmul", "einsum", "cross"):  # O(n^3) work on big operands
-        members[name] = _sized(getattr(np, name), _operand_size, MAX_OPERAND, "work on")
-    linalg = {n: _sized(getattr(np.linalg, n), _operand_size, MAX_OPERAND, "work on") for n in LINALG_NAMES}
+    checks = _numpy_checks()
+    members = {}
+    for name in NUMPY_NAMES - {"linalg"}:
+        value = getattr(np, name)
+        if isinstance(value, np.ufunc):
+            members[name] = _Ufunc(value, f"np.{name}")
+        elif callable(value) and not isinstance(value, type):  # dtypes (np.float64) and errstate stay themselves
+            members[name] = _checked(value, f"np.{name}", checks.get(name), elementwise=name in _ELEMENTWISE,
+                                     dtype_at=_DTYPE_ARGUMENT.get(name))
+        else:
+            members[name] = value
+    linalg = {}
+    for name in LINALG_NAMES:
+        work = _norm_work if name in ("norm", "matrix_norm") else (None if name == "vector_norm" else _factorization_work)
+        linalg[name] = _checked(getattr(np.linalg, name), f"np.linalg.{name}",
+                                work and _sized(work, MAX_FACTORIZATION, "factorize (elements x dimension)"))
     members["linalg"] = _Namespace("np.linalg", linalg)
     return _Namespace("np", members)
 
 
 _NP = _build_numpy()
-_MATH = _Namespace("math", {name: getattr(math, name) for name in MATH_NAMES if hasattr(math, name)})
+_MATH = _Namespace("math", {**{name: getattr(math, name) for name in MATH_NAMES if hasattr(math, name)},
+                            "prod": _guarded_prod})
+
+
+def _checked_extend(target: list):
+    def extend(iterable):
+        items = list(iterable)
+        if len(target) + len(items) > MAX_SEQUENCE:  # l.extend(l) doubles the length each time
+            raise RewardLimit(f"list.extend to {len(target) + len(items)} elements; at most {MAX_SEQUENCE} are "
+                              "allowed")
+        target.extend(items)
+    return extend
+
+
+def _checked_astype(array: np.ndarray):
+    def astype(dtype, *args, **kwargs):
+        _check_dtype(".astype", dtype)
+        out = array.astype(dtype, *args, **kwargs)
+        _check_not_object(".astype", out)
+        return out
+    return astype
+
+
+_METHOD_GUARDS = {(list, "extend"): _checked_extend, (np.ndarray, "astype"): _checked_astype}
 
 
 def _guarded_getattr(obj, name, *default):
@@ -324,15 +610,25 @@ def _guarded_getattr(obj, name, *default):
     allowed = _OBS_FIELDS.get(type(obj), _GENERIC_ATTRIBUTES)
     if name not in allowed:
         raise AttributeError(f"attribute {name!r} of {type(obj).__name__} is not allowed in a reward file")
+    guard = _METHOD_GUARDS.get((type(obj), name))
+    if guard is not None:
+        return guard(obj)
     return getattr(obj, name, *default)
 
 
 def _guarded_getitem(obj, key):
+    if type(obj) is np.ndarray and type(key) is tuple:  # a[i[:, None], j[None, :]] broadcasts the indices
+        arrays = [k for k in key if type(k) is np.ndarray]
+        if len(arrays) > 1 and math.prod(a.size for a in arrays) > MAX_RESULT:
+            _check_result_size([a.shape for a in arrays], "indexing")
     return obj[key]
 
 
 def _guarded_write(obj):
     # item assignment into arrays, lists and dicts the file built itself (observations are copies)
+    if isinstance(obj, np.ndarray) and not obj.flags.writeable:
+        raise TypeError("module-level arrays are read-only: a reward must be a pure function of obs (copy one "
+                        "first: x = A.copy())")
     if isinstance(obj, (np.ndarray, list, dict)):
         return obj
     if isinstance(obj, (types.MappingProxyType, tuple)):
@@ -340,18 +636,36 @@ def _guarded_write(obj):
     raise TypeError(f"cannot assign into a {type(obj).__name__} in a reward file")
 
 
+class _ModuleState(Exception):
+    def __init__(self, what: str):
+        super().__init__(what)
+        self.what = what
+
+
+# what a module-level name may hold once the module ran: values that cannot change, functions of the
+# file, the provided namespaces and builtins; containers are frozen recursively by `_freeze`
+_IMMUTABLE = (int, float, complex, bool, str, bytes, type(None), range, slice, np.generic, np.dtype, type,
+              types.FunctionType, types.BuiltinFunctionType, _Namespace, _Ufunc)
+
+
 def _freeze(value, depth: int = 0):
-    """Module-level dicts, lists and arrays become read-only after the module ran: no state across calls."""
+    """Module-level dicts, lists, sets, tuples and arrays become read-only after the module ran, at every
+    depth; anything that can change its state (a generator, an iterator) is refused: no state across calls."""
     if depth > 20:
-        return value
-    if isinstance(value, dict):
+        raise _ModuleState("a container nested more than 20 deep")
+    if isinstance(value, (dict, types.MappingProxyType)):
         return types.MappingProxyType({k: _freeze(v, depth + 1) for k, v in value.items()})
-    if isinstance(value, list):
+    if isinstance(value, (list, tuple)):
         return tuple(_freeze(v, depth + 1) for v in value)
+    if isinstance(value, (set, frozenset)):
+        return frozenset(_freeze(v, depth + 1) for v in value)
     if isinstance(value, np.ndarray):
         value = value.copy()
         value.setflags(write=False)
-    return value
+        return value
+    if isinstance(value, _IMMUTABLE):
+        return value
+    raise _ModuleState(f"a {type(value).__name__}")
 
 
 _INPLACE = {
@@ -362,7 +676,14 @@ _INPLACE = {
 assert set(_INPLACE) == set(IOPERATOR_TO_STR.values())
 
 
+def _guarded_iadd(a, b):
+    if isinstance(a, list) and isinstance(b, _SEQUENCES) and len(a) + len(b) > MAX_SEQUENCE:  # l += l
+        raise RewardLimit(f"extending a list to {len(a) + len(b)} elements; at most {MAX_SEQUENCE} are allowed")
+    return _guarded_add(a, b) if not isinstance(a, (list, np.ndarray)) else operator.iadd(a, b)
+
+
 _INPLACE["*="], _INPLACE["**="], _INPLACE["<<="] = _guarded_mul, _guarded_pow, _guarded_lshift
+_INPLACE["+="], _INPLACE["%="] = _guarded_iadd, _guarded_mod
 
 
 def _inplacevar(op, x, y):
@@ -396,12 +717,11 @@ def _make_tick(budget: _Budget):
 
 def _sandbox_globals(budget: _Budget) -> dict[str, Any]:
     return {
-        "__builtins__": dict(_BUILTINS), "__name__": "reward_file",
+        "__builtins__": {**_BUILTINS, "__import__": _numpy_import}, "__name__": "reward_file",
         "_getattr_": _guarded_getattr, "_getitem_": _guarded_getitem, "_write_": _guarded_write,
         "_getiter_": iter, "_iter_unpack_sequence_": guarded_iter_unpack_sequence,
         "_unpack_sequence_": guarded_unpack_sequence, "_inplacevar_": _inplacevar, "_apply_": _apply,
-        "_mul_": _guarded_mul, "_pow_": _guarded_pow, "_lshift_": _guarded_lshift,
-        "_tick_": _make_tick(budget), "np": _NP, "math": _MATH,
+        **_OPERATOR_GUARDS, "_tick_": _make_tick(budget), "np": _NP, "math": _MATH,
     }
 
 
@@ -442,14 +762,20 @@ class _SandboxPolicy(RestrictingNodeTransformer):
         node.ifs.append(_tick_call(node.iter))
         return node
 
-    _GUARDED_OPS = {ast.Mult: "_mul_", ast.Pow: "_pow_", ast.LShift: "_lshift_"}
-
     def visit_BinOp(self, node):
         node = super().visit_BinOp(node)
-        guard = self._GUARDED_OPS.get(type(node.op))
+        guard = _BINOPS.get(type(node.op))
         if guard is None:
             return node
-        call = ast.Call(func=ast.Name(guard, ast.Load()), args=[node.left, node.right], keywords=[])
+        call = ast.Call(func=ast.Name(guard[0], ast.Load()), args=[node.left, node.right], keywords=[])
+        return ast.copy_location(call, node)
+
+    def visit_Compare(self, node):
+        node = super().visit_Compare(node)
+        guard = _COMPARES.get(type(node.ops[0])) if len(node.ops) == 1 else None  # chains keep short-circuiting
+        if guard is None:
+            return node
+        call = ast.Call(func=ast.Name(guard[0], ast.Load()), args=[node.left, node.comparators[0]], keywords=[])
         return ast.copy_location(call, node)
 
     def visit_Module(self, node):
@@ -526,6 +852,16 @@ class _Checker(ast.NodeVisitor):
                                              "`except ZeroDivisionError:`")
         self.generic_visit(node)
 
+    def visit_FormattedValue(self, node):
+        spec = node.format_spec
+        if spec is not None:  # f"{x:0999999999d}" builds a gigabyte in one C call
+            parts = spec.values if isinstance(spec, ast.JoinedStr) else [spec]
+            text = "".join(p.value for p in parts if isinstance(p, ast.Constant) and isinstance(p.value, str))
+            if not all(isinstance(p, ast.Constant) for p in parts) or re.search(r"\d{4}", text):
+                self.add(node, "format-spec", "an f-string format spec must be a literal with widths and "
+                                              "precisions below 1000")
+        self.generic_visit(node)
+
     def visit_AugAssign(self, node):
         if isinstance(node.target, ast.Subscript):
             self.add(node, "no-augmented-item-assignment", "`x[i] += v` is not allowed (RestrictedPython cannot "
@@ -556,7 +892,20 @@ class _Checker(ast.NodeVisitor):
 
     def visit_FunctionDef(self, node):
         self._check_identifier(node, node.name, "function name")
+        self._check_defaults(node)
         self.generic_visit(node)
+
+    def visit_Lambda(self, node):
+        self._check_defaults(node)
+        self.generic_visit(node)
+
+    def _check_defaults(self, node):
+        a = node.args
+        for default in [*a.defaults, *(d for d in a.kw_defaults if d is not None)]:
+            if not _is_literal(default):
+                self.add(default, "mutable-default", "a default argument value must be a literal number, string, "
+                         "None or tuple of them: any other default is created once and can keep state between "
+                         "calls (a reward must be a pure function of obs); use a module-level constant instead")
 
     def visit_arg(self, node):
         self._check_identifier(node, node.arg, "argument name")
@@ -587,6 +936,14 @@ class _Checker(ast.NodeVisitor):
             self.add(node, rule, f"`{owner}.{attr}` is not allowed: {owner} members are whitelisted (maths, "
                                  "reductions, array constructors; no file, code or system access)"
                                  + _suggest(attr, allowed))
+
+
+def _is_literal(node) -> bool:
+    if isinstance(node, ast.Constant):
+        return True
+    if isinstance(node, ast.UnaryOp) and isinstance(node.op, (ast.USub, ast.UAdd)):
+        return _is_literal(node.operand)
+    return isinstance(node, ast.Tuple) and all(_is_literal(e) for e in node.elts)
 
 
 def _suggest(name: str, options) -> str:
@@ -751,6 +1108,41 @@ def _stack_obs(a: RewardObs, b: RewardObs) -> RewardObs:
                      step=np.concatenate([np.full(na, a.step), np.full(nb, b.step)]))
 
 
+class _CallTimer:
+    """The CPU-time limit of one call in the main thread, by signal: ITIMER_PROF's SIGPROF raises
+    `RewardTimeout` at the next bytecode the interpreter runs, so also right after a long C call returns
+    (the `_tick_` deadline is read only every 64 loop iterations, and only inside the file's code).
+    Elsewhere (other threads cannot take signals) the tick deadline alone bounds a call."""
+
+    armed = False  # set only while a call runs: a late signal after the call is ignored
+
+    @classmethod
+    def start(cls, seconds: float):
+        if threading.current_thread() is not threading.main_thread():
+            return None
+        previous = signal.signal(signal.SIGPROF, cls._on_signal)
+        cls.armed = True
+        signal.setitimer(signal.ITIMER_PROF, seconds)
+        return signal.SIG_DFL if previous is None else previous
+
+    @classmethod
+    def disarm(cls) -> None:
+        cls.armed = False
+
+    @classmethod
+    def stop(cls, previous) -> None:
+        cls.armed = False
+        if previous is not None:
+            signal.setitimer(signal.ITIMER_PROF, 0)
+            signal.signal(signal.SIGPROF, previous)
+
+    @classmethod
+    def _on_signal(cls, signum, frame):
+        if cls.armed:
+            cls.armed = False
+            raise RewardTimeout()
+
+
 class RewardFunction:
     """A validated, sandboxed reward: ``r, components = fn(obs)``.
 
@@ -768,9 +1160,12 @@ class RewardFunction:
         self.n_agents, self.time_limit_s = int(n_agents), float(time_limit_s)
         self.call_limit_s = max(HARD_LIMIT_FACTOR * self.time_limit_s, HARD_LIMIT_MIN_S)
         self.component_names: list[str] = []
-        self._define()
         if _validate:
-            self._validate()
+            _compile(source, filename)  # the static refusals need no child process
+            # the file's first run (module level and sample calls) may crash, hang inside one C call or
+            # exhaust memory: it happens in a child process with limits (see reward_isolation)
+            self.component_names = validate_isolated(self)
+        self._define()
 
     # -- building --------------------------------------------------------------------------------------
     def _define(self):
@@ -783,6 +1178,13 @@ class RewardFunction:
         except RewardTimeout as err:
             raise _rejected(self.filename, _error_line(err, self.filename), "time-limit",
                             f"the module-level code did not finish within {self.call_limit_s:.3g} s of CPU") from None
+        except RewardLimit as err:
+            raise _rejected(self.filename, _error_line(err, self.filename), "size-limit",
+                            f"the module-level code exceeded a size limit: {err}") from None
+        except MemoryError as err:
+            raise _rejected(self.filename, _error_line(err, self.filename), "memory-limit",
+                            f"the module-level code exceeded the memory limit (MemoryError; a validation may use "
+                            f"{MEMORY_LIMIT_BYTES // 2**20} MiB)") from None
         except Exception as err:
             raise _rejected(self.filename, _error_line(err, self.filename), "runtime-error",
                             f"the module-level code raised {type(err).__name__}: {err}") from None
@@ -790,7 +1192,13 @@ class RewardFunction:
             self._budget.deadline = math.inf
         for key, value in list(namespace.items()):
             if not key.startswith("_"):
-                namespace[key] = _freeze(value)
+                try:
+                    namespace[key] = _freeze(value)
+                except _ModuleState as err:
+                    raise _rejected(self.filename, None, "module-state",
+                                    f"the module-level name `{key}` holds {err.what}, which keeps state between "
+                                    "calls; a reward must be a pure function of obs (compute such values inside "
+                                    "compute_reward)") from None
         fn = namespace.get("compute_reward")
         if not isinstance(fn, types.FunctionType):
             raise _rejected(self.filename, self._def_line, "missing-compute-reward",
@@ -798,12 +1206,15 @@ class RewardFunction:
         self._fn = fn
         self.per_agent = namespace.get("PER_AGENT", False) is True
 
-    def _validate(self):
+    def _validate(self, on_call=None):
+        """The sample runs; `on_call(label)` is told before each call (the isolating child's watchdog)."""
+        on_call = on_call or (lambda label: None)
         n = self.n_agents
         samples = [(f"sample observation {seed}", sample_reward_obs(n, seed)) for seed in range(N_SAMPLE_SEEDS)]
         samples += _edge_observations(n)
         total = 0.0
         for label, obs in samples:
+            on_call(f"compute_reward on the {label}")
             start = _clock()
             try:
                 r, comps = self._call(obs)
@@ -813,20 +1224,21 @@ class RewardFunction:
             if not self.component_names:
                 self.component_names = list(comps)
         if self.per_agent:
-            self._check_per_agent(samples)
+            self._check_per_agent(samples, on_call)
         mean = total / len(samples)
         if mean > self.time_limit_s:
             raise _rejected(self.filename, self._def_line, "time-limit",
                             f"compute_reward took {1e3 * mean:.1f} ms of CPU per call on average over {len(samples)} "
                             f"sample observations; the limit is {1e3 * self.time_limit_s:.0f} ms")
 
-    def _check_per_agent(self, samples):
+    def _check_per_agent(self, samples, on_call):
         """PER_AGENT = True lets the task evaluate all environments' agents in one call; verify the promise.
 
         Two sample observations are stacked along the agent axis (their `step` becomes a per-agent array);
         the stacked call must give exactly the rows of the separate calls.
         """
         for (la, a), (lb, b) in zip(samples[:-1], samples[1:]):
+            on_call(f"compute_reward on the {la} and {lb} stacked (PER_AGENT check)")
             try:
                 r, comps = self._call(_stack_obs(a, b))
             except _Problem as p:
@@ -850,16 +1262,25 @@ class RewardFunction:
         n = int(np.shape(obs.agent.goal_distance)[0])
         budget = self._budget
         budget.deadline = _clock() + self.call_limit_s
+        timer = _CallTimer.start(self.call_limit_s)
         try:
             with np.errstate(all="ignore"):
                 out = self._fn(obs)
+            _CallTimer.disarm()
         except RewardTimeout as err:
             raise _Problem(f"compute_reward did not return within {self.call_limit_s:.3g} s of CPU (an endless "
                            "loop?) and was interrupted here", _error_line(err, self.filename), "time-limit") from None
+        except RewardLimit as err:
+            raise _Problem(f"compute_reward exceeded a size limit: {err}", _error_line(err, self.filename),
+                           "size-limit") from None
+        except MemoryError as err:
+            raise _Problem(f"compute_reward exceeded the memory limit (MemoryError; a validation may use "
+                           f"{MEMORY_LIMIT_BYTES // 2**20} MiB)", _error_line(err, self.filename), "memory-limit") from None
         except Exception as err:
             raise _Problem(f"compute_reward raised {type(err).__name__}: {err}", _error_line(err, self.filename),
                            "runtime-error") from None
         finally:
+            _CallTimer.stop(timer)
             budget.deadline = math.inf
         return _check_output(out, n, self._def_line)
 

@@ -59,6 +59,8 @@ HOSTILE = {
     "attr-assign": ("def compute_reward(obs):\n    obs.dt = 1\n    return obs.agent.speed, {}\n",
                     "no-attribute-assignment", 2),
     "class": ("class A:\n    pass\n" + OK_FN, "no-class", 1),
+    "format-width": (OK_FN + "s = f'{1:0999999999d}'\n", "format-spec", 4),
+    "format-dynamic": (OK_FN + "w = 5\ns = f'{1:{w}d}'\n", "format-spec", 5),
     "global": ("N = 0\ndef compute_reward(obs):\n    global N\n    return obs.agent.speed, {}\n", "no-global", 3),
     "bare-except": ("def compute_reward(obs):\n    try:\n        x = 1\n    except:\n        x = 2\n"
                     "    return obs.agent.speed, {}\n", "no-bare-except", 4),
@@ -84,11 +86,11 @@ HOSTILE = {
     "runtime-guard": ("def compute_reward(obs):\n    f = obs.agent.sum\n    return obs.agent.speed, {}\n",
                       "runtime-error", 2),
     "huge-list": ("def compute_reward(obs):\n    x = [0] * 10 ** 9\n    return obs.agent.speed, {}\n",
-                  "runtime-error", 2),
+                  "size-limit", 2),
     "huge-int": ("def compute_reward(obs):\n    x = 10 ** 10 ** 8\n    return obs.agent.speed, {}\n",
-                 "runtime-error", 2),
+                 "size-limit", 2),
     "huge-array": ("def compute_reward(obs):\n    x = np.ones(10 ** 9)\n    return obs.agent.speed, {}\n",
-                   "runtime-error", 2),
+                   "size-limit", 2),
 }
 
 
@@ -249,3 +251,132 @@ def test_per_agent_promise_is_checked():
     honest = team_max.replace("np.max(obs.agent.goal_distance)", "obs.agent.goal_distance")
     assert compile_reward(honest).per_agent
     assert not compile_reward(team_max.replace("PER_AGENT = True\n", "")).per_agent
+
+
+# --- nothing a reward does may crash, hang or blow up the process that loads or uses it -------------------
+
+from fcca_mj import reward_isolation  # noqa: E402
+
+SPEED = "    return obs.agent.speed, {}\n"
+
+
+def test_lazily_imported_numpy_internals_work_in_the_sandbox():
+    # the first ufunc.outer imports numpy internals from C through the sandbox's builtins: this crashed
+    fn = ra.compile_reward("def compute_reward(obs):\n    d = np.subtract.outer(obs.agent.speed, obs.agent.speed)\n"
+                           "    return d.sum(axis=1), {}\n")
+    obs = sample_reward_obs(3, 1)
+    s = obs.agent.speed
+    np.testing.assert_allclose(fn(obs)[0], (s[:, None] - s[None, :]).sum(axis=1))
+    err = rejected("def compute_reward(obs):\n    x = np.zeros((2, 2)).sum(axis=3)\n" + SPEED)
+    assert err.rule == "runtime-error" and "AxisError" in str(err) and "__import__" not in str(err)
+
+
+def test_a_crash_during_validation_is_a_refusal_naming_the_signal(monkeypatch):
+    import os
+    import signal
+
+    def crash(self, on_call=None):
+        on_call("compute_reward on the sample observation 0")
+        os.kill(os.getpid(), signal.SIGSEGV)
+
+    monkeypatch.setattr(ra.RewardFunction, "_validate", crash)  # inherited by the forked child
+    err = rejected(OK_FN)
+    assert err.rule == "crashed" and "killed by signal 11 (SIGSEGV, segmentation fault)" in str(err)
+    assert "sample observation 0" in str(err)
+
+
+def test_a_call_stuck_inside_one_c_operation_is_killed(monkeypatch):
+    def stuck(self, on_call=None):
+        on_call("compute_reward on the sample observation 2")
+        sum(range(10 ** 12))  # one C call: no Python-level check can interrupt it
+
+    monkeypatch.setattr(ra.RewardFunction, "_validate", stuck)
+    t0 = time.perf_counter()
+    err = rejected(OK_FN, time_limit_s=0.01)  # per call: max(10 x 0.01, 0.25) s; killed at 2 x that + 1 s of CPU
+    assert err.rule == "time-limit" and "inside a single operation" in str(err) and "observation 2" in str(err)
+    assert time.perf_counter() - t0 < 30
+
+
+def test_validation_has_a_wall_clock_limit(monkeypatch):
+    monkeypatch.setattr(ra.RewardFunction, "_validate", lambda self, on_call=None: time.sleep(60))
+    monkeypatch.setattr(reward_isolation, "WALL_LIMIT_S", 1.0)
+    t0 = time.perf_counter()
+    err = rejected(OK_FN)
+    assert err.rule == "time-limit" and "wall-clock" in str(err) and time.perf_counter() - t0 < 10
+
+
+# each used to run for minutes, hang or allocate gigabytes inside a single C call
+UNBOUNDED = {
+    "einsum-operands": ("    a = obs.agent.speed\n    x = np.einsum(*(['i'] + [a] * 30))\n", "size-limit"),
+    "math-prod": ("    x = math.prod(range(1, 90000))\n", "size-limit"),
+    "int-squaring": ("    x = 3\n    for i in range(40):\n        x = x * x\n", "size-limit"),
+    "concatenate": ("    x = np.concatenate([np.zeros(10000)] * 1000)\n", "size-limit"),
+    "list-extend": ("    x = [1]\n    for i in range(40):\n        x.extend(x)\n", "size-limit"),
+    "list-doubling": ("    x = [1]\n    for i in range(40):\n        x = x + x\n", "size-limit"),
+    "broadcast": ("    a = np.linspace(0, 1, 10000)\n    x = a[:, None] * a[None, :]\n", "size-limit"),
+    "ufunc-outer": ("    a = np.linspace(0, 1, 10000)\n    x = np.add.outer(a, a)\n", "size-limit"),
+    "object-array": ("    x = np.array([10 ** 3000, 1])\n", "size-limit"),
+    "format": ("    x = '%0999999999d' % 1\n", "size-limit"),
+    "string-dtype": ("    x = np.ones(1, dtype='S1000000000')\n", "size-limit"),
+    "string-array": ("    x = np.array(['a' * 100000] * 100000)\n", "size-limit"),
+    "astype-object": ("    x = np.arange(10).astype('O')\n", "size-limit"),
+    "svd-loop": ("    a = np.ones((100, 100))\n    for i in range(60):\n        u = np.linalg.svd(a)\n", "time-limit"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(UNBOUNDED))
+def test_unbounded_work_is_refused_quickly(case):
+    body, rule = UNBOUNDED[case]
+    t0 = time.perf_counter()
+    err = rejected("def compute_reward(obs):\n" + body + SPEED, time_limit_s=0.01)
+    assert err.rule == rule and err.line is not None, str(err)
+    assert time.perf_counter() - t0 < 10
+
+
+def test_a_memory_bomb_is_a_refusal():
+    body = ("    a = np.linspace(0, 1, 1000)\n    keep = []\n    for i in range(100000):\n"
+            "        keep.append(a[:, None] + a[None, :] + i)\n")
+    err = rejected("def compute_reward(obs):\n" + body + SPEED, time_limit_s=1.0)  # memory runs out first
+    assert err.rule == "memory-limit" and err.line == 5 and "exceeded the memory limit" in str(err)
+
+
+def test_late_misbehaviour_is_bounded_at_call_time():
+    # passes validation (sample steps are < 300), then runs heavy C calls in fewer loop iterations than the
+    # sandbox's tick reads the clock: the per-call CPU timer interrupts it right after one returns
+    fn = ra.compile_reward("def compute_reward(obs):\n    if obs.step > 1000:\n        a = np.ones((100, 100))\n"
+                           "        for i in range(60):\n            u = np.linalg.svd(a)\n" + SPEED,
+                           time_limit_s=0.01)
+    obs = sample_reward_obs(3, 0)
+    obs.step = 5000
+    t0 = time.process_time()
+    with pytest.raises(ra.RewardError) as info:
+        fn(obs)
+    assert info.value.rule == "time-limit" and info.value.line in (4, 5)
+    assert time.process_time() - t0 < 2.0  # the limit is 0.25 s of CPU; one SVD is a few ms
+    obs.step = 0
+    assert fn(obs)[0].shape == (3,)  # the timer is disarmed: later calls run normally
+
+
+@pytest.mark.parametrize("source, rule", [
+    ("def compute_reward(obs, seen=[]):\n" + SPEED, "mutable-default"),
+    ("def compute_reward(obs, w={'a': 1}):\n" + SPEED, "mutable-default"),
+    ("W = {'a': 1.0}\ndef compute_reward(obs, w=W):\n" + SPEED, "mutable-default"),
+    ("f = lambda x, acc=[]: x\ndef compute_reward(obs):\n" + SPEED, "mutable-default"),
+    ("G = (x for x in range(3))\ndef compute_reward(obs):\n" + SPEED, "module-state"),
+    ("M = map(abs, [1, -2])\ndef compute_reward(obs):\n" + SPEED, "module-state"),
+])
+def test_state_across_calls_is_refused(source, rule):
+    err = rejected(source)
+    assert err.rule == rule and "pure function of obs" in str(err)
+
+
+def test_module_level_containers_are_frozen_at_every_depth():
+    # an array inside a tuple used to stay writable: a counter across calls
+    err = rejected("A = (np.zeros(3), [np.zeros(3)])\ndef compute_reward(obs):\n    A[0][0] = A[0][0] + 1\n"
+                   "    return obs.agent.speed + A[0][0], {}\n")
+    assert err.rule == "runtime-error" and err.line == 3 and "read-only" in str(err)
+    err = rejected("A = ({'n': [0]},)\ndef compute_reward(obs):\n    A[0]['n'].append(1)\n" + SPEED)
+    assert err.rule == "runtime-error" and err.line == 3
+    fn = ra.compile_reward("A = (1.0, (2.0,), {'k': np.ones(3)})\ndef compute_reward(obs, k=('a', -1)):\n"
+                           "    return obs.agent.speed * A[2]['k'], {}\n")
+    assert fn(sample_reward_obs(3, 0))[0].shape == (3,)

@@ -68,6 +68,27 @@ def test_reward_that_fails_in_training_ends_the_run_cleanly(tmp_path):
     assert not (tmp_path / "run" / "policy.zip").exists()  # no half-made result
 
 
+def test_reward_that_turns_slow_in_training_fails_the_run_within_its_time_limit(tmp_path):
+    reward = tmp_path / "reward.py"
+    # passes validation (sample goals lie closer than 11.4 m), then, on the fourth step of training (the goals
+    # are 12-15 m away), runs heavy C calls in fewer loop iterations than the sandbox's tick reads the clock
+    # at: the per-call CPU timer must end it
+    reward.write_text(
+        "def compute_reward(obs):\n"
+        "    if obs.step == 3 and obs.agent.goal_distance.min() > 11.5:\n"
+        "        a = np.ones((100, 100))\n"
+        "        for i in range(60):\n"
+        "            u = np.linalg.svd(a)\n"
+        "    return np.zeros(3), {}\n")
+    cfg = make_config(reward=str(reward), scenario="open", total_steps=2000, eval_every=1000, **TINY)
+    t0 = time.process_time()
+    status = train(cfg, tmp_path / "run", progress=False)
+    assert status["state"] == "failed" and "time-limit" in status["error"], status
+    saved = json.loads((tmp_path / "run" / "status.json").read_text())
+    assert saved["state"] == "failed" and 0 < saved["env_steps"] < 100 and "line 5" in saved["error"]
+    assert time.process_time() - t0 < 60
+
+
 def test_bad_inputs_are_clear_errors(tmp_path):
     with pytest.raises(TrainError, match="total_steps"):
         make_config(total_steps=-5)
