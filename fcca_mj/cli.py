@@ -110,8 +110,8 @@ def cmd_train(args) -> int:
     _scenario(kwargs.get("scenario", "complex"))
     cfg = make_config(**kwargs)
     out = Path(args.out) if args.out else Path("runs") / f"{Path(cfg.reward).name}_{cfg.scenario}_s{cfg.seed}"
-    status = train(cfg, out, resume=args.resume, progress=not args.quiet)
-    print(json.dumps(status, indent=2))
+    status = train(cfg, out, resume=args.resume, progress=not args.quiet, overwrite=args.overwrite)
+    print(json.dumps({k: v for k, v in status.items() if k != "traceback"}, indent=2))
     if status["state"] != "finished":
         print(f"training failed: {status.get('error')}", file=sys.stderr)
         return 1
@@ -325,13 +325,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--reward", default=None, help="reward directory or reward.py (default: rewards/human)")
     p.add_argument("--scenario", default=None, help="default: complex")
     p.add_argument("--tier", default=None, choices=["planar", "wheeled"])
-    p.add_argument("--total-steps", type=int, default=None, help="environment-step budget (hard bound)")
+    p.add_argument("--total-steps", type=int, default=None,
+                   help="environment-step budget; PPO collects whole rollouts, so it is rounded up to a multiple "
+                        "of n_steps x n_envs (default 128 x 16 = 2048)")
     p.add_argument("--seed", type=int, default=None)
     p.add_argument("--n-envs", type=int, default=None)
     p.add_argument("--encoder", default=None, choices=["lstm", "deepset", "mlp"])
     p.add_argument("--out", default=None, help="run directory (default: runs/<reward>_<scenario>_s<seed>)")
     p.add_argument("--init-from", default=None, help="warm-start from this run or policy.zip")
-    p.add_argument("--resume", action="store_true", help="continue an interrupted run in --out")
+    p.add_argument("--resume", action="store_true", help="continue an interrupted or killed run in --out from "
+                   "its last checkpoint")
+    p.add_argument("--overwrite", action="store_true", help="replace the run in --out (finished, failed or "
+                   "killed): its files are removed first, other files there stay")
     p.add_argument("--set", action="append", metavar="KEY=VALUE",
                    help="any other training setting (see fcca_mj.train.TrainConfig), e.g. --set n_epochs=5")
     p.add_argument("--quiet", action="store_true")

@@ -14,6 +14,7 @@ import csv
 import json
 import shutil
 import time
+import traceback
 from pathlib import Path
 from typing import Literal
 
@@ -30,6 +31,7 @@ from fcca_mj.env import FCCAVecEnv
 from fcca_mj.evaluate import evaluate, policy_actor, write_json_atomic
 from fcca_mj.policy import CTDEPolicy
 from fcca_mj.run_lock import RunLock
+from fcca_mj.run_state import StatusHeartbeat, check_start, write_status
 from fcca_mj.scenario import load_scenario
 from fcca_mj.task import RewardFailure
 
@@ -295,7 +297,17 @@ def warm_start(model: PPO, path: str | Path) -> list[str]:
 
 
 def load_policy(path: str | Path) -> PPO:
-    return PPO.load(resolve_policy(path), device="cpu", custom_objects={"policy_class": CTDEPolicy})
+    """The PPO model saved at `path` (a run directory or a .zip); TrainError naming the file if it is
+    missing or cannot be loaded (truncated, empty, not a policy)."""
+    p = resolve_policy(path)
+    if not p.is_file():
+        raise TrainError(f"policy {p} is not a file (give a run directory holding policy.zip, or the .zip file)")
+    try:
+        return PPO.load(p, device="cpu", custom_objects={"policy_class": CTDEPolicy})
+    except Exception as err:  # noqa: BLE001 - SB3 raises whatever zipfile, pickle or torch raise on bad bytes
+        reason = str(err).splitlines()[0][:200] if str(err) else ""
+        raise TrainError(f"policy {p} cannot be loaded ({type(err).__name__}{': ' + reason if reason else ''}); "
+                         "give a policy.zip written by `fcca-mj train` or `imitate`") from None
 
 
 def build_model(cfg: TrainConfig, env, tensorboard_log: str | None = None) -> PPO:
@@ -309,22 +321,42 @@ def build_model(cfg: TrainConfig, env, tensorboard_log: str | None = None) -> PP
                tensorboard_log=tensorboard_log, seed=cfg.seed, device="cpu", verbose=0)
 
 
-def train(cfg: TrainConfig, out: str | Path, resume: bool = False, progress: bool = True) -> dict:
-    """Train and evaluate; returns the final status dict. Never leaves a half-written policy."""
+def train(cfg: TrainConfig, out: str | Path, resume: bool = False, progress: bool = True,
+          overwrite: bool = False) -> dict:
+    """Train and evaluate; returns the final status dict. Never leaves a half-written policy.
+
+    Every input (scenario, reward, init_from) is checked before anything is written to `out`; a
+    directory holding an earlier run is refused unless `resume` (continue it) or `overwrite` (replace
+    it) is given, with a message naming the one that works (`run_state.check_start`).
+    """
     run = Path(out)
-    if resume and not (run / "checkpoints" / "policy.zip").exists():
-        raise TrainError(f"--resume: {run}/checkpoints/policy.zip does not exist; start a new run instead")
     if resume:
-        saved = json.loads((run / "config.json").read_text())
-        saved["total_steps"] = max(saved["total_steps"], cfg.total_steps)
-        cfg = make_config(**saved)
+        cfg = _resumed_config(run, cfg)
     scenario = load_scenario(cfg.scenario)  # fails early on an unknown scenario
     reward_fn = load_reward_fn(cfg.reward)
-    run.mkdir(parents=True, exist_ok=True)
+    if cfg.init_from and not resume:
+        load_policy(cfg.init_from)  # a missing or corrupt policy is refused before the run directory is touched
+    try:
+        run.mkdir(parents=True, exist_ok=True)
+    except OSError as err:  # e.g. --out under a regular file
+        raise TrainError(f"cannot create the run directory {run}: {err.strerror or err}") from None
     with RunLock(run, TrainError):
-        if not resume and (run / "config.json").exists():  # checked under the lock: two starts cannot both pass
-            raise TrainError(f"run directory {run} already holds a run; use --resume or choose another --out")
+        check_start(run, resume, overwrite, TrainError)  # under the lock: two starts cannot both pass
         return _train(cfg, run, scenario, reward_fn, resume, progress)
+
+
+def _resumed_config(run: Path, cfg: TrainConfig) -> TrainConfig:
+    """The saved config of the run in `run`, with the larger of the two step budgets."""
+    try:
+        saved = json.loads((run / "config.json").read_text())
+        saved["total_steps"] = max(int(saved["total_steps"]), cfg.total_steps)
+    except FileNotFoundError:
+        raise TrainError(f"--resume: {run} holds no run (no config.json); start one there without --resume"
+                         ) from None
+    except (OSError, ValueError, KeyError, TypeError) as err:
+        raise TrainError(f"--resume: {run}/config.json is unreadable ({type(err).__name__}: {err}); start the "
+                         "run again with --overwrite") from None
+    return make_config(**saved)
 
 
 def _train(cfg: TrainConfig, run: Path, scenario, reward_fn, resume: bool, progress: bool) -> dict:
@@ -348,24 +380,29 @@ def _train(cfg: TrainConfig, run: Path, scenario, reward_fn, resume: bool, progr
             write_json_atomic(run / "warm_start.json", {"from": str(resolve_policy(cfg.init_from)), "fresh": fresh})
         start = 0
     monitor = TrainMonitor(cfg, run, vec, start_steps=start, state=state, progress=progress)
-    write_json_atomic(run / "status.json", {"state": "running", "env_steps": start})
+    heartbeat = StatusHeartbeat(run, vec.n_agents, cfg.total_steps, start)
+    heartbeat.write(start)
     t0 = time.perf_counter()
     remaining = cfg.total_steps * vec.n_agents - model.num_timesteps
     status: dict = {}
     _term_as_interrupt()
     try:
         if remaining > 0:
-            model.learn(total_timesteps=remaining, callback=monitor, reset_num_timesteps=False,
+            model.learn(total_timesteps=remaining, callback=[monitor, heartbeat], reset_num_timesteps=False,
                         tb_log_name="ppo", progress_bar=False)
     except RewardFailure as err:
         monitor._on_training_end()
-        status = {"state": "failed", "error": str(err), "env_steps": monitor.env_steps()}
-        write_json_atomic(run / "status.json", status)
-        return status
+        return write_status(run, "failed", error=str(err), env_steps=monitor.env_steps(),
+                            wall_time_s=round(time.perf_counter() - t0, 1))
     except KeyboardInterrupt:
         monitor.checkpoint()
-        write_json_atomic(run / "status.json", {"state": "interrupted", "env_steps": monitor.env_steps()})
+        write_status(run, "interrupted", env_steps=monitor.env_steps(), wall_time_s=round(time.perf_counter() - t0, 1))
         raise
+    except Exception as err:  # noqa: BLE001 - e.g. NaN in the networks: the run failed, status.json says so
+        monitor._on_training_end()
+        return write_status(run, "failed", error=f"{type(err).__name__}: {str(err).splitlines()[0] if str(err) else ''}",
+                            env_steps=monitor.env_steps(), wall_time_s=round(time.perf_counter() - t0, 1),
+                            traceback=traceback.format_exc())
     train_wall = time.perf_counter() - t0
     monitor.checkpoint()
     if monitor.component_count:  # mean of each scaled reward term per agent step, over the whole training
@@ -383,10 +420,8 @@ def _train(cfg: TrainConfig, run: Path, scenario, reward_fn, resume: bool, progr
                      extra={"env_steps": monitor.env_steps(), "train_wall_time_s": train_wall,
                             "stop_reason": monitor.stop_reason, "reward": cfg.reward, **kept},
                      task_kwargs={"team_reward": cfg.team_reward})
-    status = {"state": "finished", "env_steps": monitor.env_steps(), "stop_reason": monitor.stop_reason,
-              "train_wall_time_s": train_wall, "success_rate": final["metrics"]["success_rate"], **kept}
-    write_json_atomic(run / "status.json", status)
-    return status
+    return write_status(run, "finished", env_steps=monitor.env_steps(), stop_reason=monitor.stop_reason,
+                        train_wall_time_s=train_wall, success_rate=final["metrics"]["success_rate"], **kept)
 
 
 def _term_as_interrupt() -> None:
