@@ -46,6 +46,7 @@ def cmd_rollout(args) -> int:
     from fcca_mj.evaluate import controller_actor, evaluate, format_table
 
     _positive("episodes", args.episodes)
+    _positive("n-envs", args.n_envs)
     cfg = _scenario(args.scenario)
     ctl = make_controller(args.controller)
     seeds = args.seeds if args.seeds is not None else [args.seed]
@@ -60,6 +61,7 @@ def cmd_eval(args) -> int:
     from fcca_mj.evaluate import controller_actor, evaluate, format_table, policy_actor
 
     _positive("episodes", args.episodes)
+    _positive("n-envs", args.n_envs)
     cfg = _scenario(args.scenario)
     if (args.policy is None) == (args.controller is None):
         raise CLIError("give exactly one of --policy PATH or --controller NAME")
@@ -271,6 +273,7 @@ def cmd_sim2sim(args) -> int:
     from fcca_mj.sim2sim import Perturbation, Sim2SimError, Thresholds, format_report, policy_scenario, run_sim2sim
 
     _positive("episodes", args.episodes)
+    _positive("n-envs", args.n_envs)
     try:
         pert = Perturbation.parse(args.perturb)
         thr = Thresholds(success_drop=args.max_success_drop, formation_rise=args.max_formation_rise,

@@ -1318,7 +1318,10 @@ def load_reward(path, *, n_agents: int = 3, time_limit_s: float = 0.05) -> Rewar
     file = p / "reward.py" if p.is_dir() else p
     if not file.is_file():
         raise FileNotFoundError(f"no reward file at {file} (expected a directory holding reward.py, or a .py file)")
-    source = file.read_text(encoding="utf-8")
+    try:
+        source = file.read_text(encoding="utf-8")
+    except UnicodeDecodeError:
+        raise RewardRejected("the file is not UTF-8 text", rule="not-text", filename=str(file)) from None
     fn = RewardFunction(source, str(file), path=str(file), n_agents=n_agents, time_limit_s=time_limit_s)
     return fn
 

@@ -16,6 +16,9 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 
+MAX_EPISODE_STEPS = 100_000  # decisions per episode (time_limit / dt)
+
+
 class ScenarioError(ValueError):
     """A scenario that cannot be loaded or sampled; the message names the field."""
 
@@ -55,6 +58,15 @@ class ScenarioConfig(BaseModel):
 
     @model_validator(mode="after")
     def _check(self) -> "ScenarioConfig":
+        for name, value in self:
+            values = value if isinstance(value, tuple) else (value,)
+            flat = [v for x in values for v in (x if isinstance(x, tuple) else (x,))]
+            if any(isinstance(v, float) and not math.isfinite(v) for v in flat):
+                raise ValueError(f"{name} must be finite, got {value}")
+        steps = self.time_limit / self.dt
+        if not 1 <= steps <= MAX_EPISODE_STEPS:
+            raise ValueError(f"time_limit / dt must give 1 to {MAX_EPISODE_STEPS} decisions per episode, "
+                             f"got {steps:.3g}")
         if self.obstacle_min_speed > self.obstacle_max_speed:
             raise ValueError("obstacle_min_speed must be <= obstacle_max_speed")
         if not self.goal_anchors:
@@ -189,7 +201,9 @@ def _format_validation(err: ValidationError, source: str) -> str:
     lines = []
     for e in err.errors():
         field = ".".join(str(x) for x in e["loc"]) or "(root)"
-        if e["type"] == "extra_forbidden":
+        if not e["loc"]:  # a check across fields
+            lines.append(f"{source}: {e['msg'].removeprefix('Value error, ')}")
+        elif e["type"] == "extra_forbidden":
             valid = ", ".join(sorted(ScenarioConfig.model_fields))
             lines.append(f"{source}: unknown key {field!r}; valid keys are: {valid}")
         else:
@@ -204,6 +218,26 @@ def make_scenario(data: dict, source: str = "scenario") -> ScenarioConfig:
         raise ScenarioError(_format_validation(err, source)) from None
 
 
+def _parse(path: Path, text: str):
+    """The TOML or YAML document in `text`; ScenarioError naming the file, line and problem."""
+    if path.suffix == ".toml":
+        import tomllib
+
+        try:
+            return tomllib.loads(text)
+        except tomllib.TOMLDecodeError as err:
+            raise ScenarioError(f"scenario file {path}: invalid TOML: {err}") from None
+    import yaml
+
+    try:
+        return yaml.safe_load(text) or {}
+    except yaml.YAMLError as err:
+        mark = getattr(err, "problem_mark", None)
+        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
+        problem = getattr(err, "problem", None) or str(err).splitlines()[0]
+        raise ScenarioError(f"scenario file {path}: invalid YAML{where}: {problem}") from None
+
+
 def load_scenario(name_or_path: str | Path, **overrides) -> ScenarioConfig:
     """A built-in scenario by name, or a TOML/YAML file (optionally `base = "complex"`)."""
     key = str(name_or_path)
@@ -214,17 +248,17 @@ def load_scenario(name_or_path: str | Path, **overrides) -> ScenarioConfig:
         raise ScenarioError(
             f"unknown scenario {key!r}: use one of {', '.join(BUILTIN)} or a path to a .toml/.yaml file"
         )
-    text = path.read_text()
-    if path.suffix == ".toml":
-        import tomllib
-
-        data = tomllib.loads(text)
-    elif path.suffix in (".yaml", ".yml"):
-        import yaml
-
-        data = yaml.safe_load(text) or {}
-    else:
+    if path.suffix not in (".toml", ".yaml", ".yml"):
         raise ScenarioError(f"scenario file {path}: expected a .toml, .yaml or .yml suffix")
+    if not path.is_file():
+        raise ScenarioError(f"scenario file {path}: not a file")
+    try:
+        text = path.read_text(encoding="utf-8")
+    except UnicodeDecodeError:
+        raise ScenarioError(f"scenario file {path}: not UTF-8 text (a binary file?)") from None
+    except OSError as err:
+        raise ScenarioError(f"scenario file {path}: cannot be read ({err.strerror or err})") from None
+    data = _parse(path, text)
     if not isinstance(data, dict):
         raise ScenarioError(f"scenario file {path}: top level must be a table of keys")
     base = data.pop("base", None)
