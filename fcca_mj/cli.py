@@ -171,7 +171,7 @@ def cmd_scenario_show(args) -> int:
 
 
 # -- tune / report ------------------------------------------------------------------------------------
-TUNE_OPTIONS = ("run", "designer", "model", "base_url", "replay_from", "max_attempts", "iterations", "candidates",
+TUNE_OPTIONS = ("run", "designer", "model", "base_url", "replay_from", "max_attempts", "timeout", "iterations", "candidates",
                 "total_steps", "eta", "init_iterations", "init_scenario", "scenario", "train_scenario", "start_reward",
                 "start_policy", "warm_start_min_success", "tier", "seed", "eval_episodes", "backend", "workers",
                 "runs_root")
@@ -194,14 +194,17 @@ def cmd_tune(args) -> int:
             if path.resolve().name != cfg.run:
                 raise CLIError(f"--resume {path}: the directory is named {path.resolve().name!r} but its run.json "
                                f"is run {cfg.run!r}; rename it back")
-            tune(cfg, root=path.resolve().parent, resume=True)
+            run = tune(cfg, root=path.resolve().parent, resume=True)
         else:
             if not args.run:
                 raise CLIError("--run NAME is required (or --resume rewards/<run> to continue one)")
             cfg = make_tune_config(**{k: v for k, v in options.items() if v is not None})
-            tune(cfg, root=args.root)
+            run = tune(cfg, root=args.root)
     except (TuneError, DesignerError) as err:
         raise CLIError(str(err)) from None
+    if run.get("state") != "finished":  # the loop ran, but its outcome is a failure: say so in the exit code
+        print(f"fcca-mj tune: {run.get('state')}: {run.get('error')}", file=sys.stderr)
+        return 1
     return 0
 
 
@@ -372,6 +375,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--base-url", default=None, help="API base URL (openai: e.g. http://localhost:8000/v1)")
     p.add_argument("--replay-from", default=None, help="replay designer: a stored run directory")
     p.add_argument("--max-attempts", type=int, default=None, help="design attempts per candidate (default 3)")
+    p.add_argument("--timeout", type=float, default=None,
+                   help="LLM client timeout per request in seconds (anthropic, openai; default 300)")
     p.add_argument("--eta", type=float, default=None, help="Algorithm 1 success threshold (default 0.8)")
     p.add_argument("--init-iterations", type=int, default=None, help="at most this many Algorithm 1 iterations")
     p.add_argument("--init-scenario", default=None, help="Algorithm 1 scenario (default simple)")

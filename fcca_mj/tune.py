@@ -85,6 +85,7 @@ class TuneConfig(BaseModel):
     base_url: str | None = Field(None, description="API base URL (openai: e.g. a local vLLM server)")
     replay_from: str | None = Field(None, description="replay designer: the stored run directory")
     max_attempts: int = Field(3, gt=0, description="design attempts per candidate (errors are fed back)")
+    timeout: float = Field(300.0, gt=0, description="LLM client timeout per request [s] (anthropic, openai)")
     iterations: int = Field(5, gt=0, description="total iterations, Algorithm 1 and 2 together")
     candidates: int = Field(1, gt=0, description="K reward candidates per iteration")
     total_steps: int = Field(1_000_000, gt=0, description="environment-step budget per candidate")
@@ -453,7 +454,7 @@ def build_designer(cfg: TuneConfig):
         if not cfg.replay_from:
             raise TuneError("the replay designer needs --replay-from rewards/<stored run>")
         return make_designer("replay", run=cfg.replay_from)
-    return make_designer(cfg.designer, model=cfg.model, base_url=cfg.base_url)
+    return make_designer(cfg.designer, model=cfg.model, base_url=cfg.base_url, timeout=cfg.timeout)
 
 
 def history_entry(rec: dict) -> dict:
@@ -488,12 +489,23 @@ def design_request(cfg: TuneConfig, k: int, j: int, scenario, base: dict | None,
                                   evaluation=evaluation, scenario=scenario, candidate=j)
 
 
+class DesignerOutage(TuneError):
+    """The design step's last attempt got no reply (HTTP error, timeout, connection): nothing is consumed."""
+
+
 def design_candidate(cfg: TuneConfig, designer, request, staging: Path) -> None:
-    """Ask the designer (errors fed back by design_reward) and store the step; design.json is written last."""
+    """Ask the designer (errors fed back by design_reward) and store the step; design.json is written last.
+
+    If the last attempt got no reply at all (an API outage), no design.json is written, so the step is
+    not a failed candidate: `DesignerOutage` stops the run and `--resume` asks again.
+    """
     from fcca_mj.designers import design_reward, write_attempts
+    from fcca_mj.designers.base import API_KINDS
 
     fn, attempts = design_reward(designer, request, max_attempts=cfg.max_attempts)
     write_attempts(staging, attempts, system=request.system)
+    if fn is None and attempts and attempts[-1].kind in API_KINDS:
+        raise DesignerOutage(f"the designer got no reply ({attempts[-1].kind}: {attempts[-1].error})")
     if fn is not None:
         write_text_atomic(staging / "reward.py", fn.source.rstrip() + "\n")
     last = attempts[-1] if attempts else None
@@ -671,6 +683,12 @@ def tune(cfg: TuneConfig, root: str | Path | None = None, resume: bool = False, 
                     except ReplayExhausted as err:
                         write_run_json(run_dir, cfg, designer, records, "failed", created, error=str(err))
                         raise TuneError(str(err)) from None
+                    except DesignerOutage as err:
+                        error = (f"iter {k} cand {j}: {err}; nothing was consumed: continue with `fcca-mj tune "
+                                 f"--resume {run_dir}` once the API answers (--timeout raises the client timeout)")
+                        write_run_json(run_dir, cfg, designer, records, "failed", created, error=error)
+                        log(f"  {error}")
+                        return read_json(run_dir / "run.json")
                 tdir = train_root / f"iter_{k}" / f"cand_{j}"
                 jobs.append({"iteration": k, "candidate": j, "phase": phase, "scenario": scenario_name,
                              "staging": str(staging), "final": str(final), "label": f"ppo:{cfg.run}/iter_{k}/cand_{j}",
@@ -712,7 +730,13 @@ def tune(cfg: TuneConfig, root: str | Path | None = None, resume: bool = False, 
             records.append(rec)
             write_run_json(run_dir, cfg, designer, records, "running", created)
             log(format_row(rec))
-    write_run_json(run_dir, cfg, designer, records, "finished", created)
+    last = records[-1] if records else None
+    if last is not None and last["chosen"] is None:  # the loop's outcome must show in run.json and the exit code
+        errors = "; ".join(f"cand {c['candidate']}: {c['error']}" for c in last["candidates"])
+        write_run_json(run_dir, cfg, designer, records, "failed", created,
+                       error=f"the last iteration (iter_{last['iteration']}) produced no valid candidate: {errors}")
+    else:
+        write_run_json(run_dir, cfg, designer, records, "finished", created)
     best = best_record(records)
     if best is not None:
         log(f"best version: iter_{best['iteration']}/cand_{best['chosen']} "
@@ -737,7 +761,7 @@ def load_run(run_dir: str | Path) -> tuple[dict, list[dict]]:
 
 def resume_config(run_dir: str | Path, **overrides) -> TuneConfig:
     """The stored config of a run; only execution settings (backend, workers) may change."""
-    allowed = {"backend", "workers"}
+    allowed = {"backend", "workers", "timeout"}
     bad = sorted(k for k, v in overrides.items() if v is not None and k not in allowed)
     if bad:
         raise TuneError(f"--resume: run.json holds the config; {', '.join(bad)} cannot change on resume "

@@ -140,7 +140,9 @@ def test_failed_training_is_recorded_and_best_kept(tmp_path, monkeypatch):
     monkeypatch.setattr(tune_mod, "train", flaky)
     run = tune(cfg, root=tmp_path / "rewards")
     run_dir = tmp_path / "rewards" / "fails"
-    assert run["state"] == "finished" and run["iterations_done"] == 2
+    # the last iteration produced no valid candidate: the run's outcome says so (and the CLI's exit code)
+    assert run["state"] == "failed" and run["iterations_done"] == 2
+    assert "iter_1" in run["error"] and "no valid candidate" in run["error"] and "ZeroDivisionError" in run["error"]
     assert run["chosen"][1]["candidate"] is None and run["best"] == {"iteration": 0, "candidate": 0}
     result = json.loads((run_dir / "iter_1/cand_0/result.json").read_text())
     assert result["state"] == "failed" and "ZeroDivisionError" in result["error"]
@@ -180,6 +182,42 @@ def test_llm_designer_broken_reply_then_version(tmp_path):
     assert "obs.events.collision" in (c / "reward.py").read_text()
     assert run["chosen"][0]["candidate"] == 0 and (c / "policy.zip").exists()
     validate_report(json.loads((c / "eval.json").read_text()))
+
+
+def _llm_tune_args(tmp_path, srv, run="llm"):
+    return ["tune", "--designer", "openai", "--base-url", srv.openai_url, "--model", "fake-qwen", "--run", run,
+            "--iterations", "1", "--candidates", "1", "--total-steps", "128", "--eval-episodes", "2",
+            "--workers", "1", "--timeout", "30", "--root", str(tmp_path / "rewards"),
+            "--runs-root", str(tmp_path / "runs"), *TINY_CLI]
+
+
+def test_a_run_whose_design_failed_on_every_attempt_exits_nonzero(tmp_path, capsys):
+    with FakeLLMServer() as srv:
+        srv.push(*[reply("No code, only words.")] * 3)
+        rc = cli.main(_llm_tune_args(tmp_path, srv))
+    err = capsys.readouterr().err
+    run = json.loads((tmp_path / "rewards/llm/run.json").read_text())
+    assert rc == 1 and run["state"] == "failed" and "no valid candidate" in run["error"]
+    assert "no valid candidate" in err and "Traceback" not in err
+    assert run["config"]["timeout"] == 30.0
+
+
+@pytest.mark.slow
+def test_an_api_outage_stops_the_run_and_resume_retries_the_design_step(tmp_path, capsys):
+    with FakeLLMServer() as srv:  # nothing queued: every request is an HTTP 500
+        rc = cli.main(_llm_tune_args(tmp_path, srv))
+        err = capsys.readouterr().err
+        run_dir = tmp_path / "rewards/llm"
+        run = json.loads((run_dir / "run.json").read_text())
+        assert rc == 1 and "HTTP 500" in err and "nothing was consumed" in err and "Traceback" not in err
+        assert run["state"] == "failed" and run["iterations_done"] == 0
+        assert not (run_dir / "iter_0/iteration.json").exists() and not (run_dir / "iter_0/cand_0").exists()
+        srv.push(reply(f"```python\n{GOOD}```\n"))  # the API is back
+        rc = cli.main(["tune", "--resume", str(run_dir)])
+    assert rc == 0, capsys.readouterr().err
+    run = json.loads((run_dir / "run.json").read_text())
+    assert run["state"] == "finished" and run["chosen"][0]["candidate"] == 0
+    assert [a["kind"] for a in json.loads((run_dir / "iter_0/cand_0/attempts.json").read_text())] == ["ok"]
 
 
 def test_anthropic_without_key_fails_before_training(tmp_path, monkeypatch, capsys):
