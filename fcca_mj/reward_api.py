@@ -201,9 +201,23 @@ _INTS = (int, np.integer)
 
 
 def _check_broadcast(a, b, what: str) -> None:
-    """Two arrays broadcast against each other (a[:, None] - b[None, :]) into at most MAX_RESULT elements."""
-    if type(a) is np.ndarray and type(b) is np.ndarray and a.size * b.size > MAX_RESULT:
-        _check_result_size([a.shape, b.shape], what)
+    """Two operands broadcast against each other (a[:, None] - b[None, :]) into at most MAX_RESULT elements."""
+    if type(a) is np.ndarray and type(b) is np.ndarray:  # the common case, kept cheap
+        if a.size * b.size > MAX_RESULT:
+            _check_result_size([a.shape, b.shape], what)
+    elif type(a) is np.ndarray or type(b) is np.ndarray:
+        _check_operands([a, b], what)
+
+
+def _check_operands(values, what: str) -> None:
+    """The broadcast result of arrays and nested lists (numpy turns a list operand into an array)."""
+    sized = [(v, _elements(v)) for v in values if type(v) is np.ndarray or isinstance(v, (list, tuple))]
+    if len(sized) > 1 and math.prod(n for _, n in sized) > MAX_RESULT:
+        try:
+            shapes = [np.shape(v) for v, _ in sized]
+        except ValueError:  # ragged: numpy refuses it itself
+            return
+        _check_result_size(shapes, what)
 
 
 def _check_result_size(shapes, what: str) -> None:
@@ -221,9 +235,9 @@ def _check_int_bits(bits: int, what: str) -> None:
 
 
 def _guarded_mul(a, b):
-    if isinstance(a, _SEQUENCES) or isinstance(b, _SEQUENCES):
-        seq, k = (a, b) if isinstance(a, _SEQUENCES) else (b, a)
-        if isinstance(k, _INTS) and len(seq) * int(k) > MAX_SEQUENCE:
+    seq, k = (a, b) if isinstance(a, _SEQUENCES) else (b, a)
+    if isinstance(seq, _SEQUENCES) and isinstance(k, _INTS):
+        if len(seq) * int(k) > MAX_SEQUENCE:
             raise RewardLimit(f"repeating a sequence to {len(seq) * int(k)} elements; at most {MAX_SEQUENCE} are "
                               "allowed")
     elif type(a) is int and type(b) is int:  # x = x * x doubles the digits each time
@@ -320,6 +334,18 @@ _BUILTINS = {name: getattr(_py_builtins, name) for name in (
 _BUILTINS["range"] = _limited_range
 _BUILTINS["pow"] = _guarded_pow
 _BUILTINS["round"] = _guarded_round
+
+
+def _guarded_sum(iterable, /, start=0):
+    """sum() as the left fold of the guarded `+`: the builtin adds inside one C call, where neither the
+    size checks (sum([l] * n, []), sum of arrays that broadcast) nor the call timer could act."""
+    total = start
+    for value in iterable:
+        total = _guarded_add(total, value)
+    return total
+
+
+_BUILTINS["sum"] = _guarded_sum
 
 
 def _numpy_import(name, globals=None, locals=None, fromlist=(), level=0):
@@ -453,9 +479,7 @@ def _checked(fn, label: str, check=None, elementwise: bool = False, dtype_at: in
 
 
 def _check_elementwise(label: str, args) -> None:
-    arrays = [a for a in args if type(a) is np.ndarray]
-    if len(arrays) > 1 and math.prod(a.size for a in arrays) > MAX_RESULT:
-        _check_result_size([a.shape for a in arrays], label)
+    _check_operands(args, label)
 
 
 class _Ufunc:
@@ -599,7 +623,23 @@ def _checked_astype(array: np.ndarray):
     return astype
 
 
-_METHOD_GUARDS = {(list, "extend"): _checked_extend, (np.ndarray, "astype"): _checked_astype}
+def _checked_array_method(name: str, check):
+    def guard(array: np.ndarray):
+        method = getattr(array, name)
+
+        def checked(*args, **kwargs):
+            check(f".{name}", array, *args, **kwargs)
+            return method(*args, **kwargs)
+        return checked
+    return guard
+
+
+_METHOD_GUARDS = {
+    (list, "extend"): _checked_extend, (np.ndarray, "astype"): _checked_astype,
+    (np.ndarray, "dot"): _checked_array_method("dot", _sized(_operand_product, MAX_WORK, "multiply together")),
+    (np.ndarray, "clip"): _checked_array_method("clip", lambda label, *args, **kwargs: _check_operands(
+        [*args, *kwargs.values()], label)),
+}
 
 
 def _guarded_getattr(obj, name, *default):
@@ -618,9 +658,7 @@ def _guarded_getattr(obj, name, *default):
 
 def _guarded_getitem(obj, key):
     if type(obj) is np.ndarray and type(key) is tuple:  # a[i[:, None], j[None, :]] broadcasts the indices
-        arrays = [k for k in key if type(k) is np.ndarray]
-        if len(arrays) > 1 and math.prod(a.size for a in arrays) > MAX_RESULT:
-            _check_result_size([a.shape for a in arrays], "indexing")
+        _check_operands(key, "indexing")
     return obj[key]
 
 

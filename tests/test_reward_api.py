@@ -320,6 +320,13 @@ UNBOUNDED = {
     "string-dtype": ("    x = np.ones(1, dtype='S1000000000')\n", "size-limit"),
     "string-array": ("    x = np.array(['a' * 100000] * 100000)\n", "size-limit"),
     "astype-object": ("    x = np.arange(10).astype('O')\n", "size-limit"),
+    "list-operand": ("    a = np.linspace(0, 1, 10000)\n    x = a[:, None] * [1.0] * 1 + a[:, None] * list(a)\n",
+                     "size-limit"),
+    "sum-of-lists": ("    x = sum([[0] * 100000] * 1000, [])\n", "size-limit"),
+    "sum-broadcast": ("    a = np.linspace(0, 1, 10000)\n    x = sum([a[:, None], a[None, :]])\n", "size-limit"),
+    "index-broadcast": ("    a = np.zeros(10)\n    i = np.zeros(10000, int)\n    x = a[i[:, None], i[None, :]]\n",
+                        "size-limit"),
+    "method-dot": ("    a = np.linspace(0, 1, 1000000).reshape(1000, 1000)\n    x = a.dot(a)\n", "size-limit"),
     "svd-loop": ("    a = np.ones((100, 100))\n    for i in range(60):\n        u = np.linalg.svd(a)\n", "time-limit"),
 }
 
