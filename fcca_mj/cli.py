@@ -46,6 +46,7 @@ def cmd_rollout(args) -> int:
     from fcca_mj.evaluate import controller_actor, evaluate, format_table
 
     _positive("episodes", args.episodes)
+    _positive("n-envs", args.n_envs)
     cfg = _scenario(args.scenario)
     ctl = make_controller(args.controller)
     seeds = args.seeds if args.seeds is not None else [args.seed]
@@ -60,6 +61,7 @@ def cmd_eval(args) -> int:
     from fcca_mj.evaluate import controller_actor, evaluate, format_table, policy_actor
 
     _positive("episodes", args.episodes)
+    _positive("n-envs", args.n_envs)
     cfg = _scenario(args.scenario)
     if (args.policy is None) == (args.controller is None):
         raise CLIError("give exactly one of --policy PATH or --controller NAME")
@@ -110,8 +112,8 @@ def cmd_train(args) -> int:
     _scenario(kwargs.get("scenario", "complex"))
     cfg = make_config(**kwargs)
     out = Path(args.out) if args.out else Path("runs") / f"{Path(cfg.reward).name}_{cfg.scenario}_s{cfg.seed}"
-    status = train(cfg, out, resume=args.resume, progress=not args.quiet)
-    print(json.dumps(status, indent=2))
+    status = train(cfg, out, resume=args.resume, progress=not args.quiet, overwrite=args.overwrite)
+    print(json.dumps({k: v for k, v in status.items() if k != "traceback"}, indent=2))
     if status["state"] != "finished":
         print(f"training failed: {status.get('error')}", file=sys.stderr)
         return 1
@@ -169,7 +171,7 @@ def cmd_scenario_show(args) -> int:
 
 
 # -- tune / report ------------------------------------------------------------------------------------
-TUNE_OPTIONS = ("run", "designer", "model", "base_url", "replay_from", "max_attempts", "iterations", "candidates",
+TUNE_OPTIONS = ("run", "designer", "model", "base_url", "replay_from", "max_attempts", "timeout", "iterations", "candidates",
                 "total_steps", "eta", "init_iterations", "init_scenario", "scenario", "train_scenario", "start_reward",
                 "start_policy", "warm_start_min_success", "tier", "seed", "eval_episodes", "backend", "workers",
                 "runs_root")
@@ -203,7 +205,12 @@ def cmd_tune(args) -> int:
             run = tune(cfg, root=args.root)
     except (TuneError, DesignerError) as err:
         raise CLIError(str(err)) from None
-    return EXIT_WAITING if run["state"] == "waiting" else 0
+    if run.get("state") == "waiting":  # the manual designer: the replies go beside the prompts it wrote
+        return EXIT_WAITING
+    if run.get("state") != "finished":  # the loop ran, but its outcome is a failure: say so in the exit code
+        print(f"fcca-mj tune: {run.get('state')}: {run.get('error')}", file=sys.stderr)
+        return 1
+    return 0
 
 
 def cmd_report(args) -> int:
@@ -274,6 +281,7 @@ def cmd_sim2sim(args) -> int:
     from fcca_mj.sim2sim import Perturbation, Sim2SimError, Thresholds, format_report, policy_scenario, run_sim2sim
 
     _positive("episodes", args.episodes)
+    _positive("n-envs", args.n_envs)
     try:
         pert = Perturbation.parse(args.perturb)
         thr = Thresholds(success_drop=args.max_success_drop, formation_rise=args.max_formation_rise,
@@ -328,13 +336,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--reward", default=None, help="reward directory or reward.py (default: rewards/human)")
     p.add_argument("--scenario", default=None, help="default: complex")
     p.add_argument("--tier", default=None, choices=["planar", "wheeled"])
-    p.add_argument("--total-steps", type=int, default=None, help="environment-step budget (hard bound)")
+    p.add_argument("--total-steps", type=int, default=None,
+                   help="environment-step budget; PPO collects whole rollouts, so it is rounded up to a multiple "
+                        "of n_steps x n_envs (default 128 x 16 = 2048)")
     p.add_argument("--seed", type=int, default=None)
     p.add_argument("--n-envs", type=int, default=None)
     p.add_argument("--encoder", default=None, choices=["lstm", "deepset", "mlp"])
     p.add_argument("--out", default=None, help="run directory (default: runs/<reward>_<scenario>_s<seed>)")
     p.add_argument("--init-from", default=None, help="warm-start from this run or policy.zip")
-    p.add_argument("--resume", action="store_true", help="continue an interrupted run in --out")
+    p.add_argument("--resume", action="store_true", help="continue an interrupted or killed run in --out from "
+                   "its last checkpoint")
+    p.add_argument("--overwrite", action="store_true", help="replace the run in --out (finished, failed or "
+                   "killed): its files are removed first, other files there stay")
     p.add_argument("--set", action="append", metavar="KEY=VALUE",
                    help="any other training setting (see fcca_mj.train.TrainConfig), e.g. --set n_epochs=5")
     p.add_argument("--quiet", action="store_true")
@@ -372,6 +385,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--base-url", default=None, help="API base URL (openai: e.g. http://localhost:8000/v1)")
     p.add_argument("--replay-from", default=None, help="replay designer: a stored run directory")
     p.add_argument("--max-attempts", type=int, default=None, help="design attempts per candidate (default 3)")
+    p.add_argument("--timeout", type=float, default=None,
+                   help="LLM client timeout per request in seconds (anthropic, openai; default 300)")
     p.add_argument("--eta", type=float, default=None, help="Algorithm 1 success threshold (default 0.8)")
     p.add_argument("--init-iterations", type=int, default=None, help="at most this many Algorithm 1 iterations")
     p.add_argument("--init-scenario", default=None, help="Algorithm 1 scenario (default simple)")
