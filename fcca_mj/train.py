@@ -76,7 +76,7 @@ class TrainConfig(BaseModel):
     team_reward: float = Field(0.5, ge=0, le=1, description="weight of the team mean in each agent's reward")
     end_on_collision: bool = Field(True, description="training episodes end at the first collision (evaluation "
                                    "always ends them: success needs no collision either way)")
-    end_on_success: bool = Field(False, description="training episodes end when the team has arrived; false: they go "
+    end_on_success: bool = Field(True, description="training episodes end when the team has arrived; false: they go "
                                  "on to the time limit, so a reward paid while the team is at its goals is paid on "
                                  "every step it stays there (evaluation always ends at success)")
     eval_every: int = Field(50_000, gt=0, description="environment steps between evaluations")

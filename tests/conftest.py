@@ -11,10 +11,8 @@ def tiny_policy(tmp_path_factory):
     import fcca_mj.train as T
 
     out = tmp_path_factory.mktemp("tiny") / "run"
-    # the paper's LSTM encoder, so export and deployment are exercised on the recurrent network too
-    status = T.train(T.make_config(scenario="open", encoder="lstm", total_steps=384, n_envs=2, n_steps=64,
-                                   n_epochs=1, batch_size=128, eval_every=10**6, eval_episodes=1,
-                                   final_eval_episodes=1),
+    status = T.train(T.make_config(scenario="open", total_steps=384, n_envs=2, n_steps=64, n_epochs=1,
+                                   batch_size=128, eval_every=10**6, eval_episodes=1, final_eval_episodes=1),
                      out, progress=False)
     assert status["state"] == "finished"
     return out

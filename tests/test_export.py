@@ -190,6 +190,16 @@ def test_deploy_imports_without_torch_or_mujoco(exported):
     assert res.stdout.startswith("ok")
 
 
+def test_export_of_the_papers_lstm_network_keeps_parity(tmp_path):
+    from fcca_mj.env import FCCAVecEnv
+    from fcca_mj.export import export_onnx
+    from fcca_mj.train import build_model, make_config
+
+    build_model(make_config(scenario="simple", encoder="lstm"), FCCAVecEnv("simple", n_envs=1)).save(tmp_path / "p.zip")
+    report = export_onnx(tmp_path / "p.zip", tmp_path / "a.onnx", n_random=64, n_rollout=10, latency_runs=5)
+    assert report["parity_passed"] and report["max_abs_diff"] < 1e-4
+
+
 def test_export_of_the_from_scratch_options_keeps_parity(tmp_path):
     """Bounded mean, the agent-specific critic, the obstacle context, a narrower actor: ONNX matches torch."""
     from fcca_mj.env import FCCAVecEnv

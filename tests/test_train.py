@@ -21,9 +21,9 @@ TINY = dict(n_envs=8, n_steps=64, batch_size=512, n_epochs=4, eval_episodes=8, f
 
 @pytest.mark.slow
 def test_the_default_recipe_learns_open_with_the_human_reward(tmp_path):
-    # `fcca-mj train`'s defaults (the shipped human reward, the distance curriculum, reach-and-stay
-    # episodes): 50k team steps take the team from 0 % to most episodes on `open`
-    cfg = make_config(scenario="open", total_steps=50_000, eval_every=25_000, eval_episodes=8,
+    # `fcca-mj train`'s defaults (the shipped human reward, the distance curriculum): 80k team steps take
+    # the team from 0 % to most episodes on `open` (without the curriculum it parks short of its goals)
+    cfg = make_config(scenario="open", total_steps=80_000, eval_every=40_000, eval_episodes=8,
                       final_eval_episodes=20)
     status = train(cfg, tmp_path / "run", progress=False)
     assert status["state"] == "finished"
