@@ -205,16 +205,22 @@ def _check_broadcast(a, b, what: str) -> None:
     if type(a) is np.ndarray and type(b) is np.ndarray:  # the common case, kept cheap
         if a.size * b.size > MAX_RESULT:
             _check_result_size([a.shape, b.shape], what)
-    elif type(a) is np.ndarray or type(b) is np.ndarray:
-        _check_operands([a, b], what)
+    elif isinstance(a, (list, tuple)) or isinstance(b, (list, tuple)):  # array * scalar needs no check
+        if type(a) is np.ndarray or type(b) is np.ndarray:
+            _check_operands([a, b], what)
 
 
 def _check_operands(values, what: str) -> None:
     """The broadcast result of arrays and nested lists (numpy turns a list operand into an array)."""
-    sized = [(v, _elements(v)) for v in values if type(v) is np.ndarray or isinstance(v, (list, tuple))]
-    if len(sized) > 1 and math.prod(n for _, n in sized) > MAX_RESULT:
+    count, product = 0, 1
+    for v in values:  # a plain loop: this runs on every ufunc call
+        if type(v) is np.ndarray:
+            count, product = count + 1, product * v.size
+        elif isinstance(v, (list, tuple)):
+            count, product = count + 1, product * _elements(v)
+    if count > 1 and product > MAX_RESULT:
         try:
-            shapes = [np.shape(v) for v, _ in sized]
+            shapes = [np.shape(v) for v in values if type(v) is np.ndarray or isinstance(v, (list, tuple))]
         except ValueError:  # ragged: numpy refuses it itself
             return
         _check_result_size(shapes, what)
@@ -747,7 +753,7 @@ def _make_tick(budget: _Budget):
         count[0] += 1
         if count[0] >= TICKS_PER_CLOCK_READ:
             count[0] = 0
-            if clock() > budget.deadline:
+            if budget.deadline != math.inf and clock() > budget.deadline:  # inf: the call timer bounds it
                 raise RewardTimeout()
         return True
     return _tick_
@@ -1155,24 +1161,25 @@ class _CallTimer:
     armed = False  # set only while a call runs: a late signal after the call is ignored
 
     @classmethod
-    def start(cls, seconds: float):
+    def start(cls, seconds: float) -> bool | None:
+        """Arm the timer; None where it cannot be used (not the main thread)."""
         if threading.current_thread() is not threading.main_thread():
             return None
-        previous = signal.signal(signal.SIGPROF, cls._on_signal)
+        if signal.getsignal(signal.SIGPROF) != cls._on_signal:  # installed once, left in place: it
+            signal.signal(signal.SIGPROF, cls._on_signal)  # ignores the signal while no call runs
         cls.armed = True
         signal.setitimer(signal.ITIMER_PROF, seconds)
-        return signal.SIG_DFL if previous is None else previous
+        return True
 
     @classmethod
     def disarm(cls) -> None:
         cls.armed = False
 
     @classmethod
-    def stop(cls, previous) -> None:
+    def stop(cls, started) -> None:
         cls.armed = False
-        if previous is not None:
+        if started:
             signal.setitimer(signal.ITIMER_PROF, 0)
-            signal.signal(signal.SIGPROF, previous)
 
     @classmethod
     def _on_signal(cls, signum, frame):
@@ -1299,8 +1306,10 @@ class RewardFunction:
     def _call(self, obs):
         n = int(np.shape(obs.agent.goal_distance)[0])
         budget = self._budget
-        budget.deadline = _clock() + self.call_limit_s
         timer = _CallTimer.start(self.call_limit_s)
+        # the signal bounds the call in the main thread; elsewhere the tick reads the thread's CPU clock (a
+        # syscall that costs up to hundreds of us on a busy machine, so it is not read where not needed)
+        budget.deadline = math.inf if timer is not None else _clock() + self.call_limit_s
         try:
             with np.errstate(all="ignore"):
                 out = self._fn(obs)

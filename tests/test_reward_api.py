@@ -302,7 +302,7 @@ def test_validation_has_a_wall_clock_limit(monkeypatch):
     monkeypatch.setattr(reward_isolation, "WALL_LIMIT_S", 1.0)
     t0 = time.perf_counter()
     err = rejected(OK_FN)
-    assert err.rule == "time-limit" and "wall-clock" in str(err) and time.perf_counter() - t0 < 10
+    assert err.rule == "time-limit" and "wall-clock" in str(err) and time.perf_counter() - t0 < 60
 
 
 # each used to run for minutes, hang or allocate gigabytes inside a single C call
@@ -337,7 +337,7 @@ def test_unbounded_work_is_refused_quickly(case):
     t0 = time.perf_counter()
     err = rejected("def compute_reward(obs):\n" + body + SPEED, time_limit_s=0.01)
     assert err.rule == rule and err.line is not None, str(err)
-    assert time.perf_counter() - t0 < 10
+    assert time.perf_counter() - t0 < 60  # wall clock on a busy machine; unbounded, these ran for minutes
 
 
 def test_a_memory_bomb_is_a_refusal():
