@@ -85,7 +85,8 @@ def test_reward_that_turns_slow_in_training_fails_the_run_within_its_time_limit(
     status = train(cfg, tmp_path / "run", progress=False)
     assert status["state"] == "failed" and "time-limit" in status["error"], status
     saved = json.loads((tmp_path / "run" / "status.json").read_text())
-    assert saved["state"] == "failed" and 0 < saved["env_steps"] < 100 and "line 5" in saved["error"]
+    assert saved["state"] == "failed" and 0 < saved["env_steps"] < 100
+    assert "line 4" in saved["error"] or "line 5" in saved["error"]  # the loop or the SVD it runs
     assert time.process_time() - t0 < 60
 
 
