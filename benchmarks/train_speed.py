@@ -20,6 +20,7 @@ from __future__ import annotations
 import argparse
 import json
 import time
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -30,6 +31,9 @@ from fcca_mj.env import FCCAVecEnv
 from fcca_mj.reward_api import load_reward
 from fcca_mj.scenario import load_scenario
 from fcca_mj.train import build_model, make_config
+
+
+TARGETS = {"ceiling_ratio": 0.7, "env_steps_per_s": 2000.0}  # at the default settings, on a quiet machine
 
 
 def ceiling(model, n_epochs: int, batch_size: int, seconds: float) -> float:
@@ -83,11 +87,14 @@ def main() -> None:
         "ceiling_ratio": agent_steps * cfg.n_epochs / passes,
         "ceiling_env_steps_per_s": passes / cfg.n_epochs / vec.n_agents,
         "wall_s": wall,
+        "targets": TARGETS,
         "settings": {k: getattr(cfg, k) for k in ("encoder", "hidden", "n_envs", "n_steps", "batch_size", "n_epochs",
                                                  "torch_threads", "scenario", "reward") if hasattr(cfg, k)},
         "torch": torch.__version__,
         "numpy": np.__version__,
     }
+    out["targets_met"] = {k: out[k] >= v for k, v in TARGETS.items()}
+    out["settings"]["reward"] = Path(cfg.reward).name
     text = json.dumps(out, indent=2)
     print(text)
     if args.out:
