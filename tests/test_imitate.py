@@ -13,7 +13,10 @@ TINY = dict(n_envs=8, n_steps=64, batch_size=512, n_epochs=2, eval_episodes=8, f
 
 @pytest.mark.slow
 def test_dagger_copies_the_scripted_controller_and_warm_starts_ppo(tmp_path):
-    cfg = make_config(scenario="open", encoder="deepset", n_envs=8, log_std_init=-1.5)
+    # critic_input pinned to the value this test was sized with: the critic takes no part in the fit, but its
+    # size changes the random initialization of the actor, and at 3 rounds x 150 steps the fit's outcome
+    # still depends on it (measured: round-2 loss 0.03-0.34 across seeds and critic sizes)
+    cfg = make_config(scenario="open", encoder="deepset", n_envs=8, log_std_init=-1.5, critic_input="global")
     summary = imitate(cfg, tmp_path / "bc", controller="scripted", rounds=3, steps_per_round=150, epochs=8,
                       eval_episodes=10, progress=False)
     rounds = summary["rounds"]
@@ -30,8 +33,8 @@ def test_dagger_copies_the_scripted_controller_and_warm_starts_ppo(tmp_path):
     # PPO warm-started from it with the actor frozen for the whole (short) run: nothing fresh, only the
     # critic moves
     run = tmp_path / "ft"
-    status = train(make_config(scenario="open", encoder="deepset", total_steps=1024, eval_every=1024,
-                               init_from=str(tmp_path / "bc"), freeze_actor_steps=10_000, **TINY), run,
+    status = train(make_config(scenario="open", encoder="deepset", critic_input="global", total_steps=1024,
+                               eval_every=1024, init_from=str(tmp_path / "bc"), freeze_actor_steps=10_000, **TINY), run,
                    progress=False)
     assert status["state"] == "finished"
     assert json.loads((run / "warm_start.json").read_text())["fresh"] == []
