@@ -19,15 +19,7 @@ from fcca_mj.designers.manual import render_prompt
 from fcca_mj.scenario import load_scenario
 from fcca_mj.tune import load_run, make_tune_config, resume_config, tune
 
-GOOD = """\
-def compute_reward(obs):
-    progress = 10.0 * (obs.previous.goal_distance - obs.agent.goal_distance)
-    collision = np.where(obs.events.collision, -10.0, 0.0)
-    reward = progress + collision
-    return reward, {"progress": progress, "collision": collision}
-"""
-TINY = {"n_envs": 4, "n_steps": 32, "batch_size": 64, "n_epochs": 2, "eval_every": 10**6, "eval_episodes": 2,
-        "final_eval_episodes": 2}
+from test_tune import GOOD, TINY  # the tuning tests' reward and tiny PPO settings
 
 
 def fenced(code: str) -> str:
