@@ -14,8 +14,9 @@ from fcca_mj import run_state
 from fcca_mj.run_lock import RunLock
 from fcca_mj.train import TrainError, make_config, train
 
+# no curriculum: NAN_REWARD misbehaves only far from the goals, where the real start lies
 TINY = dict(n_envs=4, n_steps=32, batch_size=128, n_epochs=1, eval_every=10_000, eval_episodes=2,
-            final_eval_episodes=2)
+            final_eval_episodes=2, curriculum="none")
 NAN_REWARD = ("def compute_reward(obs):\n    if obs.agent.goal_distance.min() > 11.5:\n"
               "        return np.zeros(3) + np.log(-1.0 * np.ones(3)), {}\n    return np.zeros(3), {}\n")
 

@@ -53,7 +53,9 @@ def test_reward_that_fails_in_training_ends_the_run_cleanly(tmp_path):
         "    if obs.agent.goal_distance.min() > 11.5:\n"
         "        return np.zeros(3) + np.log(-1.0 * np.ones(3)), {}\n"
         "    return np.zeros(3), {}\n")
-    cfg = make_config(reward=str(reward), scenario="open", total_steps=2000, eval_every=1000, **TINY)
+    # no curriculum: the reward misbehaves only far from the goals, where the real start lies
+    cfg = make_config(reward=str(reward), scenario="open", total_steps=2000, eval_every=1000, curriculum="none",
+                      **TINY)
     status = train(cfg, tmp_path / "run", progress=False)
     assert status["state"] == "failed" and "non-finite" in status["error"]
     saved = json.loads((tmp_path / "run" / "status.json").read_text())
@@ -65,15 +67,18 @@ def test_reward_that_turns_slow_in_training_fails_the_run_within_its_time_limit(
     reward = tmp_path / "reward.py"
     # passes validation (sample goals lie closer than 11.4 m), then, on the fourth step of training (the goals
     # are 12-15 m away), runs heavy C calls in fewer loop iterations than the sandbox's tick reads the clock
-    # at: the per-call CPU timer must end it
+    # at: the per-call CPU timer must end it (240 SVDs of 100 x 100: about 0.9 s of CPU on a quiet machine,
+    # against the 0.5 s call limit)
     reward.write_text(
         "def compute_reward(obs):\n"
         "    if obs.step == 3 and obs.agent.goal_distance.min() > 11.5:\n"
         "        a = np.ones((100, 100))\n"
         "        for i in range(60):\n"
-        "            u = np.linalg.svd(a)\n"
+        "            u = np.linalg.svd(a), np.linalg.svd(a), np.linalg.svd(a), np.linalg.svd(a)\n"
         "    return np.zeros(3), {}\n")
-    cfg = make_config(reward=str(reward), scenario="open", total_steps=2000, eval_every=1000, **TINY)
+    # no curriculum: the reward misbehaves only far from the goals, where the real start lies
+    cfg = make_config(reward=str(reward), scenario="open", total_steps=2000, eval_every=1000, curriculum="none",
+                      **TINY)
     t0 = time.process_time()
     status = train(cfg, tmp_path / "run", progress=False)
     assert status["state"] == "failed" and "time-limit" in status["error"], status
@@ -251,12 +256,9 @@ def test_init_from_warm_starts_across_obstacle_counts(tmp_path, tiny_policy):
     cfg = make_config(scenario="simple", total_steps=128, n_envs=2, n_steps=64, n_epochs=1, batch_size=128,
                       eval_every=10**6, eval_episodes=1, final_eval_episodes=1, init_from=str(tiny_policy))
     from fcca_mj.env import FCCAVecEnv
-    from stable_baselines3 import PPO
+    from fcca_mj.train import build_model, warm_start
 
-    from fcca_mj.policy import CTDEPolicy
-    from fcca_mj.train import warm_start
-
-    model = PPO(CTDEPolicy, FCCAVecEnv("simple", n_envs=1), n_steps=64, batch_size=64, device="cpu", seed=3)
+    model = build_model(make_config(scenario="simple", n_steps=64, batch_size=64, seed=3), FCCAVecEnv("simple", n_envs=1))
     fresh = warm_start(model, tiny_policy)
     # SB3 lists the shared extractor under three names; only the critic's state-input layer differs
     assert fresh and all(name.endswith("features_extractor.critic.0.weight") for name in fresh)
