@@ -2,7 +2,7 @@
 
 Episode k of evaluation seed s always uses the episode seed `episode_seed(s, k)`,
 so every method and both tiers see exactly the same episodes. A final table uses
-3 seeds x 300 episodes; a tuning iteration uses 20 episodes (DESIGN.md section 2).
+3 seeds x 300 episodes; a tuning iteration uses 20 episodes (docs/scenario.md).
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Normalized-Laplacian formation error (DESIGN.md section 2).
+"""Normalized-Laplacian formation error (docs/scenario.md).
 
 Edge weights w_ij = ||p_i - p_j||^2, L = D - A, L_hat = D^-1/2 L D^-1/2 and
 f = ||L_hat - L_hat_des||_F^2. Normalizing by the degrees makes f invariant to

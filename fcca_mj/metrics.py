@@ -1,6 +1,6 @@
 """Episode metrics, their aggregation over episodes and seeds, and the JSON schema.
 
-Definitions (DESIGN.md section 2):
+Definitions (docs/scenario.md):
 - success: every robot within the goal tolerance at once, with no collision, before the limit;
 - hazard incidents: entries of a (robot, obstacle) pair into the hazard zone (surface gap < hazard_distance);
 - formation error: mean of f over the decisions until the team arrives (or the episode ends),

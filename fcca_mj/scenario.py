@@ -1,6 +1,6 @@
 """Scenario configs and the seeded sampler of starts, goals and obstacles.
 
-Numbers follow DESIGN.md section 2 (the paper and its authors' evaluation code).
+Numbers follow the paper and its authors' evaluation code (docs/scenario.md).
 An `Episode` is everything random about one episode; the simulation tiers only
 replay it, so the same seed gives the same episode in `planar` and `wheeled`.
 """

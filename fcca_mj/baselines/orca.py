@@ -33,8 +33,8 @@ surface-to-surface clearance: the robot's ORCA radius is
 is `robot_radius + obstacle_radius + margin` and to a teammate
 `2 * robot_radius + margin`. ORCA assumes agents change velocity instantly;
 here a robot's velocity follows its command with limited acceleration and
-obstacles turn, so with margin 0 a robot grazes obstacles (DESIGN.md section 2:
-the authors' ORCA-F with margin 0 collides in 72 % of episodes). Measured here
+obstacles turn, so with margin 0 a robot grazes obstacles (measured in the authors'
+simulator: their ORCA-F with margin 0 collides in 72 % of episodes). Measured here
 (planar tier, `complex`, 3 seeds x 300 episodes): margin 0 -> 91.9 % success,
 0.05 -> 98.3 %, 0.1 -> 99.6 %, 0.2 -> 99.7 % (fewer hazard entries, a little
 slower); with RVO2's reciprocal share (below) margin 0 -> 86.3 %, 0.1 -> 98.7 %.

@@ -5,7 +5,7 @@ joints. `velocity` actuators track the commanded planar velocity; their force
 range is mass x max_accel, which is the acceleration limit. Obstacles follow
 unicycle kinematics (forward speed along their heading plus a yaw rate). No
 gravity and no contacts: collisions are judged from positions on the scenario
-radii (DESIGN.md section 2), identically in both tiers.
+radii (docs/scenario.md), identically in both tiers.
 
 Physics runs at 50 Hz (5 substeps per 0.1 s decision) with the implicitfast
 integrator, which treats the actuator damping implicitly and so stays stable
