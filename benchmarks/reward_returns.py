@@ -51,7 +51,7 @@ def discounted_returns(actor, scenario, reward_fn, episodes: int, gamma: float, 
         ret += w * rewards
         for name, value in components.items():
             parts[name] = parts.get(name, 0.0) + float((w * value).mean())
-        success |= alive & (task._arrived_at >= 0)
+        success |= alive & np.array([info["success"] for info in infos])
         weight *= gamma
         alive &= ~(term | trunc)
         if not alive.any():

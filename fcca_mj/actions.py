@@ -45,3 +45,8 @@ def grid_velocity(index: np.ndarray) -> np.ndarray:
 def stop_inside(velocity: np.ndarray, goal_distance: np.ndarray, radius: float) -> np.ndarray:
     """Zero the command of every robot within `radius` of its goal (the discrete space has no 'stop')."""
     return np.where((goal_distance < radius)[..., None], 0.0, velocity)
+
+
+def discrete_command(index: np.ndarray, goal_distance: np.ndarray, radius: float) -> np.ndarray:
+    """(E, N, 2) grid indices -> velocity in units of max_speed, stopped inside the goal tolerance."""
+    return stop_inside(grid_velocity(index), goal_distance, radius)

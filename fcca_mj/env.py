@@ -25,7 +25,7 @@ from gymnasium import spaces
 from pettingzoo import ParallelEnv
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
-from fcca_mj.actions import ActionKind, action_space, grid_velocity, stop_inside
+from fcca_mj.actions import ActionKind, action_space, discrete_command
 from fcca_mj.metrics import EpisodeMetrics
 from fcca_mj.observe import K_OBSTACLES, OBSTACLE_FEATURES, agent_feature_size, state_size
 from fcca_mj.scenario import ScenarioConfig, load_scenario
@@ -183,8 +183,7 @@ class FCCAVecEnv(VecEnv):
     def step_async(self, actions: np.ndarray) -> None:
         actions = np.asarray(actions).reshape(self.n_envs, self.n_agents, 2)
         if self.action_kind == "discrete":
-            actions = stop_inside(grid_velocity(actions), self.task.last_obs.agent.goal_distance,
-                                  self.cfg.goal_tolerance)
+            actions = discrete_command(actions, self.task.last_obs.agent.goal_distance, self.cfg.goal_tolerance)
         self._actions = actions
 
     def step_wait(self):

@@ -42,7 +42,7 @@ def policy_actor(model, deterministic: bool = True) -> Actor:
     import torch
     from gymnasium.spaces import MultiDiscrete
 
-    from fcca_mj.actions import grid_velocity, stop_inside
+    from fcca_mj.actions import discrete_command
     from fcca_mj.policy import DeterministicActor
 
     actor = DeterministicActor(model.policy) if deterministic else None
@@ -56,8 +56,8 @@ def policy_actor(model, deterministic: bool = True) -> Actor:
             else:
                 actions, _ = model.predict(obs, deterministic=False)
                 if discrete:
-                    actions = stop_inside(grid_velocity(actions.reshape(task.n_envs, task.n, 2)),
-                                          task.last_obs.agent.goal_distance, model.policy.stop_radius)
+                    actions = discrete_command(actions.reshape(task.n_envs, task.n, 2),
+                                               task.last_obs.agent.goal_distance, model.policy.stop_radius)
         return actions.reshape(task.n_envs, task.n, 2)
 
     return act

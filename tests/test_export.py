@@ -237,3 +237,19 @@ def test_export_of_a_discrete_policy_gives_the_grid_velocity_and_stops_at_the_go
     near = obs["agent"].clone()
     near[:, GOAL_DISTANCE_FEATURE] = 0.2 / NEAR_SCALE  # inside the 0.3 m tolerance
     assert (net(near, obs["obstacles"], obs["obstacle_mask"]) == 0).all()
+
+
+def test_stochastic_evaluation_of_a_discrete_policy_commands_grid_velocities():
+    from fcca_mj.actions import SPEED_FRACTIONS
+    from fcca_mj.env import FCCAVecEnv
+    from fcca_mj.evaluate import policy_actor
+    from fcca_mj.scenario import load_scenario
+    from fcca_mj.task import FCCATask
+    from fcca_mj.train import build_model, make_config
+
+    model = build_model(make_config(scenario="open", action_space="discrete"),
+                        FCCAVecEnv("open", n_envs=1, action_kind="discrete"))
+    task = FCCATask(load_scenario("open"), n_envs=4, seed=0)
+    task.reset()
+    speeds = np.linalg.norm(policy_actor(model, deterministic=False)(task), axis=-1)
+    assert np.abs(speeds[..., None] - SPEED_FRACTIONS).min(-1).max() < 1e-9  # far from the goals: a grid speed
