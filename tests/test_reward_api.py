@@ -348,12 +348,12 @@ def test_a_memory_bomb_is_a_refusal():
 
 
 def test_late_misbehaviour_is_bounded_at_call_time():
-    # passes validation (sample steps are < 300), then runs heavy C calls in fewer loop iterations than the
-    # sandbox's tick reads the clock: the per-call CPU timer interrupts it right after one returns (240 SVDs
-    # of 100 x 100, about 0.9 s of CPU on a quiet machine, against the 0.25 s call limit; 60 took 0.23 s)
+    # passes validation (sample steps are < 300), then runs heavy C calls: the per-call CPU limit (0.25 s)
+    # interrupts it right after one returns. The work left is 960 SVDs of 100 x 100, several times the limit
+    # even on a fast CPU (240 took about 0.5 s on one CI machine)
     fn = ra.compile_reward("def compute_reward(obs):\n    if obs.step > 1000:\n        a = np.ones((100, 100))\n"
-                           "        for i in range(60):\n            u = np.linalg.svd(a), np.linalg.svd(a), "
-                           "np.linalg.svd(a), np.linalg.svd(a)\n" + SPEED,
+                           "        for i in range(60):\n            u = [np.linalg.svd(a) for j in range(16)]\n"
+                           + SPEED,
                            time_limit_s=0.01)
     obs = sample_reward_obs(3, 0)
     obs.step = 5000

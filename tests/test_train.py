@@ -66,15 +66,15 @@ def test_reward_that_fails_in_training_ends_the_run_cleanly(tmp_path):
 def test_reward_that_turns_slow_in_training_fails_the_run_within_its_time_limit(tmp_path):
     reward = tmp_path / "reward.py"
     # passes validation (sample goals lie closer than 11.4 m), then, on the fourth step of training (the goals
-    # are 12-15 m away), runs heavy C calls in fewer loop iterations than the sandbox's tick reads the clock
-    # at: the per-call CPU timer must end it (240 SVDs of 100 x 100: about 0.9 s of CPU on a quiet machine,
-    # against the 0.5 s call limit)
+    # are 12-15 m away), runs heavy C calls: the per-call CPU limit (0.5 s) must end it. The work left to do is
+    # 960 SVDs of the largest matrix a reward may build, several times the limit even on a fast CPU (240 of
+    # them took only about 0.5 s on one CI machine, so the call passed there at times)
     reward.write_text(
         "def compute_reward(obs):\n"
         "    if obs.step == 3 and obs.agent.goal_distance.min() > 11.5:\n"
         "        a = np.ones((100, 100))\n"
         "        for i in range(60):\n"
-        "            u = np.linalg.svd(a), np.linalg.svd(a), np.linalg.svd(a), np.linalg.svd(a)\n"
+        "            u = [np.linalg.svd(a) for j in range(16)]\n"
         "    return np.zeros(3), {}\n")
     # no curriculum: the reward misbehaves only far from the goals, where the real start lies
     cfg = make_config(reward=str(reward), scenario="open", total_steps=2000, eval_every=1000, curriculum="none",
