@@ -259,7 +259,9 @@ def initial_prompt(scenario=None, reach_and_stay: bool = False) -> str:
 def feedback_prompt(*, iteration: int, metrics: Mapping | None, components: Mapping | None,
                     history: Sequence[Mapping] | None, reward_source: str, evaluation: str | None = None,
                     scenario=None, reach_and_stay: bool = False) -> str:
-    """Algorithm 2 feedback: metrics, component statistics, ALL earlier iterations, the requirements restated.
+    """Algorithm 2 feedback: metrics, component statistics, ALL earlier iterations, the requirements and the
+    observation classes restated (each request is a new conversation, so nothing else tells the model what
+    `obs` holds).
 
     `evaluation` says what was evaluated (e.g. "20 episodes of the complex scenario"); default from metrics["episodes"].
     """
@@ -269,7 +271,7 @@ def feedback_prompt(*, iteration: int, metrics: Mapping | None, components: Mapp
     return render("feedback", iteration=iteration, evaluation=evaluation, reward_source=reward_source.strip(),
                   metrics_table=metrics_table(metrics), components_table=components_table(components),
                   history_table=history_table(history), task=task_prompt(scenario, reach_and_stay),
-                  output_format=output_format_prompt())
+                  observation=observation_prompt(), output_format=output_format_prompt())
 
 
 def execution_error_prompt(error: str) -> str:

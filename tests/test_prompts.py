@@ -88,6 +88,7 @@ def test_stage_prompts():
     assert "| goal | 0.5 | 0.1 |" in fb and "| collision | -1.25 | n/a |" in fb
     assert "| 0 |" in fb and "goal=1" in fb and "goal, collision" in fb and "best \\| so far" in fb  # all of history
     assert "1. Avoid obstacles" in fb  # the requirements restated
+    assert "class RewardObs" in fb and "min_obstacle_distance" in fb  # and what obs holds: a new chat knows nothing else
     assert "def compute_reward(obs):" in fb
     assert "(no earlier iterations)" in prompts.history_table([])
 
