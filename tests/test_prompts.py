@@ -94,3 +94,15 @@ def test_stage_prompts():
 
     err = prompts.execution_error_prompt("RewardRejected: line 3: imports are not allowed")
     assert "line 3: imports are not allowed" in err and "corrected version" in err
+
+
+def test_the_reply_rules_name_what_the_checker_refuses():
+    # a model that follows the stated rules must not be refused: a helper named `_finite` was (rule no-private)
+    # while the rules spoke only of double underscores
+    from fcca_mj.reward_api import RewardRejected, compile_reward
+
+    with pytest.raises(RewardRejected) as info:
+        compile_reward("def _finite(x):\n    return x\n\ndef compute_reward(obs):\n"
+                       "    return _finite(obs.agent.speed), {}\n")
+    assert info.value.rule == "no-private"
+    assert "start with an underscore" in prompts.output_format_prompt()
