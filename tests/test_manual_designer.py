@@ -5,6 +5,7 @@ then the whole tuning loop driven through it by replies this test writes, resume
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -13,7 +14,7 @@ import pytest
 import fcca_mj.tune as tune_mod
 from fake_llm_server import FakeLLMServer, reply
 from fcca_mj import cli
-from fcca_mj.designers import AwaitingReply, DesignRequest, design_reward, make_designer
+from fcca_mj.designers import AwaitingReply, DesignRequest, StaleReply, design_reward, make_designer
 from fcca_mj.designers.anthropic_designer import AnthropicDesigner
 from fcca_mj.designers.manual import render_prompt
 from fcca_mj.scenario import load_scenario
@@ -66,6 +67,21 @@ def test_a_saved_reply_becomes_the_reward(tmp_path):
     assert fn is not None and fn.source == GOOD
     assert [a.kind for a in attempts] == ["ok"] and attempts[0].model == "manual"  # the default label
     assert designer.is_llm and designer.name == "manual"
+
+
+def test_a_reply_to_a_request_that_has_changed_since_is_refused(tmp_path):
+    # the templates changed between writing the request and reading the reply back: the record would claim
+    # the model saw a prompt it never saw
+    request = DesignRequest.initial()
+    with pytest.raises(AwaitingReply) as waited:
+        design_reward(manual(tmp_path), request)
+    waited.value.response.write_text(fenced(GOOD))
+    base = DesignRequest.initial()
+    changed = dataclasses.replace(base, system=base.system + "\nA rule added later.")
+    with pytest.raises(StaleReply, match="differs from the one the loop sends now"):
+        design_reward(manual(tmp_path), changed)
+    fn, _ = design_reward(manual(tmp_path), request)  # the unchanged request reads it back
+    assert fn is not None and fn.source == GOOD
 
 
 @pytest.mark.parametrize("case", sorted(BAD))

@@ -19,6 +19,7 @@ from fcca_mj.designers.base import (
     DesignReply,
     DesignRequest,
     ReplayExhausted,
+    StaleReply,
     design_reward,
     make_designer,
     write_attempts,
@@ -27,6 +28,6 @@ from fcca_mj.designers.codeblock import CodeBlockError, extract_python, extract_
 
 __all__ = [
     "ERROR_KINDS", "Attempt", "AwaitingReply", "Designer", "DesignerError", "DesignReply", "DesignRequest",
-    "ReplayExhausted",
+    "ReplayExhausted", "StaleReply",
     "design_reward", "make_designer", "write_attempts", "CodeBlockError", "extract_python", "extract_reward_source",
 ]

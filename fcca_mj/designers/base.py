@@ -64,6 +64,11 @@ class ReplayExhausted(DesignerError):
         super().__init__(message, kind="config")
 
 
+class StaleReply(ReplayExhausted):
+    """A saved manual reply answers a request that has changed since it was written (the prompt templates
+    changed in between): using it would store a prompt the model never saw. Not swallowed either."""
+
+
 class AwaitingReply(DesignerError):
     """The manual designer wrote a request and has no reply to it yet. Not swallowed by `design_reward`:
     the tuning loop records the run as waiting, and `--resume` asks again once `response` exists."""

@@ -9,7 +9,8 @@ Every request lives in one attempt directory (`step_dir(iteration, candidate) / 
   `system.md` one level up);
 - `response.md`: written by the person: the model's reply, verbatim.
 
-`design` returns the stored `response.md` when it is there; when it is not, it writes the
+`design` returns the stored `response.md` when it is there (and refuses it, `StaleReply`, when the
+request it answers is no longer the one the loop sends); when it is not, it writes the
 prompt files and raises `AwaitingReply`, which `design_reward` lets through and the tuning
 loop turns into a run that waits (run.json state "waiting"). A resumed run asks again and
 gets the saved reply, so code extraction, checking and the repair prompts are those of every
@@ -22,7 +23,7 @@ import json
 from pathlib import Path
 from typing import Callable
 
-from fcca_mj.designers.base import AwaitingReply, DesignReply, DesignRequest
+from fcca_mj.designers.base import AwaitingReply, DesignReply, DesignRequest, StaleReply
 from fcca_mj.designers.codeblock import find_python
 
 PROMPT = "prompt.md"
@@ -53,12 +54,17 @@ class ManualDesigner:
     def design(self, request: DesignRequest) -> DesignReply:
         directory = self.attempt_dir(request)
         response = directory / RESPONSE
+        prompt = directory / PROMPT
         if response.is_file():
+            if prompt.is_file() and prompt.read_text(encoding="utf-8") != render_prompt(request):
+                raise StaleReply(f"{response} answers the request in {prompt}, which differs from the one the loop "
+                                 f"sends now (the prompt templates changed in between); move {directory} aside to "
+                                 f"write the new request, or restore the templates the request was written with")
             text = response.read_text(encoding="utf-8")
             # stop_reason None: a pasted reply says nothing about refusals or token limits
             return DesignReply(text=text, source=find_python(text), model=self.model)
         directory.mkdir(parents=True, exist_ok=True)
         (directory.parent / "system.md").write_text(request.system, encoding="utf-8")
         (directory / MESSAGES).write_text(json.dumps(request.messages, indent=1), encoding="utf-8")
-        (directory / PROMPT).write_text(render_prompt(request), encoding="utf-8")
-        raise AwaitingReply(directory / PROMPT, response)
+        prompt.write_text(render_prompt(request), encoding="utf-8")
+        raise AwaitingReply(prompt, response)
