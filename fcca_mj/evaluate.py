@@ -12,9 +12,9 @@ from pathlib import Path
 from typing import Callable, Sequence
 
 import numpy as np
-from tqdm import tqdm
 
 from fcca_mj.metrics import EpisodeMetrics, eval_report
+from fcca_mj.progress import progress_bar
 from fcca_mj.scenario import ScenarioConfig
 from fcca_mj.task import FCCATask
 
@@ -76,7 +76,8 @@ def run_episodes(cfg: ScenarioConfig, tier: str, actor: Actor, seeds: Sequence[i
     first = [queue.pop(0) for _ in range(n_envs)]
     task.reset(range(n_envs), [episode_seed(s, k) for s, k in first])
     slot_job[:] = first
-    bar = tqdm(total=len(jobs), desc=f"eval {cfg.name}/{tier}", unit="ep", disable=not progress, leave=False)
+    bar = progress_bar(total=len(jobs), desc=f"eval {cfg.name}/{tier}", unit="ep", disable=not progress,
+                       leave=False)
     while any(j is not None for j in slot_job):
         _, _, term, trunc, _ = task.step(actor(task))
         if on_step is not None:

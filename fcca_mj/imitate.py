@@ -22,6 +22,7 @@ from tqdm import tqdm
 from fcca_mj.baselines import make_controller
 from fcca_mj.env import FCCAVecEnv
 from fcca_mj.evaluate import evaluate, policy_actor, write_json_atomic
+from fcca_mj.progress import progress_bar
 from fcca_mj.scenario import load_scenario
 from fcca_mj.train import TrainConfig, build_model, save_policy
 
@@ -90,7 +91,7 @@ def imitate(cfg: TrainConfig, out: str | Path, controller: str = "orca-f", margi
     data: dict[str, np.ndarray] | None = None
     log = []
     t0 = time.perf_counter()
-    for r in tqdm(range(rounds), desc="dagger", unit="round", disable=not progress):
+    for r in progress_bar(iterable=range(rounds), desc="dagger", unit="round", disable=not progress):
         student = None if r == 0 else policy_actor(model)
         new = collect(vec, teacher, student, steps_per_round)
         data = new if data is None else {k: np.concatenate([data[k], new[k]]) for k in data}

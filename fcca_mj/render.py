@@ -330,8 +330,7 @@ def render_episode(cfg, tier: str, actor: Callable, episode_seed: int, out: str 
     fps=10 (another fps plays it faster or slower). task_hook(task) runs once on the fresh task
     (e.g. `sim2sim.apply_physics`). Returns {"metrics", "frames", "steps", ...}.
     """
-    from tqdm import tqdm
-
+    from fcca_mj.progress import progress_bar
     from fcca_mj.task import FCCATask
 
     if out is None and trajectory is None:
@@ -357,7 +356,8 @@ def render_episode(cfg, tier: str, actor: Callable, episode_seed: int, out: str 
             writer.append_data(renderer.frame(0))
             render_s += time.perf_counter() - t1
             frames += 1
-        bar = tqdm(total=limit, desc=f"render {cfg.name}/{tier}", unit="step", disable=not progress, leave=False)
+        bar = progress_bar(total=limit, desc=f"render {cfg.name}/{tier}", unit="step", disable=not progress,
+                           leave=False)
         while steps < limit:
             _, _, te, tr, _ = task.step(actor(task))
             steps += 1

@@ -30,6 +30,7 @@ from fcca_mj import REWARDS
 from fcca_mj.env import FCCAVecEnv
 from fcca_mj.evaluate import evaluate, policy_actor, write_json_atomic
 from fcca_mj.policy import CTDEPolicy
+from fcca_mj.progress import progress_bar
 from fcca_mj.run_lock import RunLock
 from fcca_mj.run_state import StatusHeartbeat, check_start, write_status
 from fcca_mj.scenario import load_scenario
@@ -179,8 +180,8 @@ class TrainMonitor(BaseCallback):
         self.component_totals: dict[str, float] = {}
         self.component_count = 0
         self.stop_reason = "budget"
-        self.bar = tqdm(total=cfg.total_steps, initial=start_steps, unit="step", desc="train", dynamic_ncols=True,
-                        disable=not progress, mininterval=1.0, smoothing=0.0)  # ETA from the mean rate: steady
+        self.bar = progress_bar(total=cfg.total_steps, initial=start_steps, unit="step", desc="train",
+                                dynamic_ncols=True, disable=not progress, mininterval=1.0, smoothing=0.0)  # ETA from the mean rate: steady
         self.t0 = time.perf_counter()
         self.log_path = run / "train_log.csv"
         new = not self.log_path.exists()
