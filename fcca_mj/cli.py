@@ -20,9 +20,14 @@ def _scenario(name: str):
     return load_scenario(name)
 
 
+TIER_HELP = ("simulation tier; planar (the default of every command): the rigid-body model policies train and "
+             "are scored on; wheeled: 240 Hz Mecanum wheels and contacts, slower (docs/tiers.md)")
+SEED_HELP = "evaluation seed: episode K of seed S is the same episode in eval, rollout, render and scenario show"
+
+
 def _add_common(p: argparse.ArgumentParser, episodes: int = 20) -> None:
     p.add_argument("--scenario", default="complex", help="open | simple | complex | dense | a .toml/.yaml file")
-    p.add_argument("--tier", default="planar", choices=["planar", "wheeled"])
+    p.add_argument("--tier", default="planar", choices=["planar", "wheeled"], help=TIER_HELP)
     p.add_argument("--episodes", type=int, default=episodes, help="episodes per seed")
     p.add_argument("--json", dest="json_out", default=None, help="write the metrics JSON here")
     p.add_argument("--n-envs", type=int, default=16, help="environments stepped together")
@@ -32,6 +37,22 @@ def _add_common(p: argparse.ArgumentParser, episodes: int = 20) -> None:
 def _positive(name: str, value: int) -> None:
     if value <= 0:
         raise CLIError(f"--{name} must be a positive integer, got {value}")
+
+
+def _episode_index(value: int) -> None:
+    if value < 0:
+        raise CLIError(f"--episode must be 0 or more (episodes of a seed are numbered 0, 1, ...), got {value}")
+
+
+def _check_image(flag: str, path: str) -> None:
+    """Refuse, before any work, a plot path whose suffix matplotlib cannot write."""
+    from matplotlib.backend_bases import FigureCanvasBase
+
+    kinds = FigureCanvasBase.get_supported_filetypes()
+    suffix = Path(path).suffix.lower().lstrip(".")
+    if suffix not in kinds:
+        raise CLIError(f"{flag} {path}: not an image type matplotlib writes; end it in .png "
+                       f"(or one of .{', .'.join(sorted(kinds))})")
 
 
 # -- rollout / eval -------------------------------------------------------------------------------------
@@ -159,14 +180,18 @@ def cmd_compare(args) -> int:
 
 # -- scenario -----------------------------------------------------------------------------------------
 def cmd_scenario_show(args) -> int:
-    from fcca_mj.plots import plot_layout
-
+    _episode_index(args.episode)
     cfg = _scenario(args.name)
-    ep = cfg.sample(args.seed)
+    if args.out:
+        _check_image("--out", args.out)
+    ep = cfg.eval_episode(args.seed, args.episode)
     print(cfg.model_dump_json(indent=2))
     if args.out:
+        from fcca_mj.plots import plot_layout
+
         plot_layout(cfg, ep, args.out)
-        print(f"layout written to {args.out}")
+        print(f"layout of episode {args.episode} of evaluation seed {args.seed} (episode seed {ep.seed}) "
+              f"written to {args.out}")
     return 0
 
 
@@ -247,10 +272,13 @@ def _pick_actor(args, cfg, pert=None):
 
 
 def cmd_render(args) -> int:
-    from fcca_mj.evaluate import episode_seed
     from fcca_mj.render import RenderError, render_episode
+    from fcca_mj.scenario import episode_seed
     from fcca_mj.sim2sim import Perturbation, Sim2SimError, apply_physics, scenario_for
 
+    _episode_index(args.episode)
+    if args.trajectory is not None:
+        _check_image("--trajectory", args.trajectory)
     try:
         pert = Perturbation.parse(args.perturb)
         cfg = scenario_for(_scenario(args.scenario), pert)
@@ -320,7 +348,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("rollout", help="run a classic controller and write the metrics JSON")
     _add_common(p)
     p.add_argument("--controller", default="scripted", choices=["scripted", "orca-f", "apf"])
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int, default=0, help=SEED_HELP + "; runs episodes 0..N-1")
     p.add_argument("--seeds", type=int, nargs="+", default=None, help="several evaluation seeds")
     p.set_defaults(func=cmd_rollout)
 
@@ -329,13 +357,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--policy", default=None, help="policy.zip or a run directory")
     p.add_argument("--controller", default=None, choices=["scripted", "orca-f", "apf"])
     p.add_argument("--margin", type=float, default=None, help="ORCA-F safety margin [m]")
-    p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2],
+                   help="evaluation seeds, episodes 0..N-1 of each: the episodes render and scenario show "
+                        "pick with --seed S --episode K")
     p.set_defaults(func=cmd_eval)
 
     p = sub.add_parser("train", help="train the shared PPO policy on a reward file")
     p.add_argument("--reward", default=None, help="reward directory or reward.py (default: rewards/human)")
     p.add_argument("--scenario", default=None, help="default: complex")
-    p.add_argument("--tier", default=None, choices=["planar", "wheeled"])
+    p.add_argument("--tier", default=None, choices=["planar", "wheeled"], help=TIER_HELP)
     p.add_argument("--total-steps", type=int, default=None,
                    help="environment-step budget; PPO collects whole rollouts, so it is rounded up to a multiple "
                         "of n_steps x n_envs (default 128 x 16 = 2048)")
@@ -357,7 +387,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--controller", default="orca-f", choices=["orca-f", "apf", "scripted"])
     p.add_argument("--margin", type=float, default=0.1, help="ORCA-F safety margin [m]")
     p.add_argument("--scenario", default="complex")
-    p.add_argument("--tier", default=None, choices=["planar", "wheeled"])
+    p.add_argument("--tier", default=None, choices=["planar", "wheeled"], help=TIER_HELP)
     p.add_argument("--seed", type=int, default=None)
     p.add_argument("--n-envs", type=int, default=None)
     p.add_argument("--encoder", default=None, choices=["lstm", "deepset", "mlp"])
@@ -399,7 +429,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--warm-start-min-success", type=float, default=None, metavar="S",
                    help="warm-start from the last chosen version only if its success >= S, else from "
                         "--start-policy or scratch (default 0.05; 0: always, as Algorithm 2 is written)")
-    p.add_argument("--tier", default=None, choices=["planar", "wheeled"])
+    p.add_argument("--tier", default=None, choices=["planar", "wheeled"], help=TIER_HELP)
     p.add_argument("--seed", type=int, default=None)
     p.add_argument("--eval-episodes", type=int, default=None, help="evaluation episodes per candidate (default 20)")
     p.add_argument("--backend", default=None, choices=["local", "ray"], help="local processes or a Ray cluster")
@@ -427,10 +457,11 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("scenario", help="inspect scenarios")
     ssub = p.add_subparsers(dest="scenario_command", required=True)
-    s = ssub.add_parser("show", help="print a scenario's config and draw one sampled layout")
+    s = ssub.add_parser("show", help="print a scenario's config and draw the layout of one evaluation episode")
     s.add_argument("name")
-    s.add_argument("--seed", type=int, default=0)
-    s.add_argument("--out", default=None, help="PNG of the layout")
+    s.add_argument("--seed", type=int, default=0, help=SEED_HELP)
+    s.add_argument("--episode", type=int, default=0, help="episode index within that seed (eval runs 0..N-1)")
+    s.add_argument("--out", default=None, help="drawing of the layout (.png, .pdf, .svg, ...)")
     s.set_defaults(func=cmd_scenario_show)
 
     p = sub.add_parser("render", help="headless MP4 (H.264) and/or trajectory plot of one episode")
@@ -438,10 +469,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--controller", default=None, choices=["scripted", "orca-f", "apf"])
     p.add_argument("--margin", type=float, default=None, help="ORCA-F safety margin [m]")
     p.add_argument("--scenario", default="complex", help="open | simple | complex | dense | a .toml/.yaml file")
-    p.add_argument("--tier", default="wheeled", choices=["planar", "wheeled"])
-    p.add_argument("--seed", type=int, default=0, help="evaluation seed (episode seed = episode_seed(seed, episode))")
-    p.add_argument("--episode", type=int, default=0, help="episode index within that seed")
-    p.add_argument("--out", default=None, help="video file (.mp4)")
+    p.add_argument("--tier", default="planar", choices=["planar", "wheeled"], help=TIER_HELP)
+    p.add_argument("--seed", type=int, default=0, help=SEED_HELP)
+    p.add_argument("--episode", type=int, default=0, help="episode index within that seed (eval runs 0..N-1)")
+    p.add_argument("--out", default=None, help="video file (.mp4, H.264)")
     p.add_argument("--trajectory", default=None, help="trajectory plot (.png), formation drawn every second")
     p.add_argument("--camera", default="top", choices=["top", "perspective", "follow"])
     p.add_argument("--width", type=int, default=640)

@@ -1,6 +1,6 @@
 """The evaluation protocol: fixed episode seeds, batched envs, the versioned metrics JSON.
 
-Episode k of evaluation seed s always uses the episode seed `episode_seed(s, k)`,
+Episode k of evaluation seed s always uses the episode seed `scenario.episode_seed(s, k)`,
 so every method and both tiers see exactly the same episodes. A final table uses
 3 seeds x 300 episodes; a tuning iteration uses 20 episodes (docs/scenario.md).
 """
@@ -15,17 +15,11 @@ import numpy as np
 
 from fcca_mj.metrics import EpisodeMetrics, eval_report
 from fcca_mj.progress import progress_bar
-from fcca_mj.scenario import ScenarioConfig
+from fcca_mj.scenario import EVAL_SEED_STRIDE, ScenarioConfig, episode_seed  # noqa: F401 (re-exported)
 from fcca_mj.task import FCCATask
 
 # acts on the task's current state -> (E, N, 2) actions
 Actor = Callable[[FCCATask], np.ndarray]
-
-EVAL_SEED_STRIDE = 1_000_003  # evaluation seeds stay disjoint from training's random episode seeds in practice
-
-
-def episode_seed(seed: int, k: int) -> int:
-    return 10**9 + seed * EVAL_SEED_STRIDE + k
 
 
 def controller_actor(controller) -> Actor:

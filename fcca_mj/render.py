@@ -335,6 +335,9 @@ def render_episode(cfg, tier: str, actor: Callable, episode_seed: int, out: str 
 
     if out is None and trajectory is None:
         raise RenderError("nothing to write: give a video path (--out) and/or a trajectory plot (--trajectory)")
+    if out is not None and Path(out).suffix.lower() != ".mp4":
+        raise RenderError(f"--out {out}: videos are written as H.264 MP4; give a .mp4 path "
+                          f"(for a GIF, convert it: ffmpeg -i episode.mp4 episode.gif)")
     task = FCCATask(cfg, tier, n_envs=1)
     if task_hook is not None:
         task_hook(task)

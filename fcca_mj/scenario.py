@@ -17,6 +17,8 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 
 
 MAX_EPISODE_STEPS = 100_000  # decisions per episode (time_limit / dt)
+EVAL_SEED_BASE = 10**9  # clear of the small raw seeds that tests and examples pass to `sample` directly
+EVAL_SEED_STRIDE = 1_000_003  # evaluation seeds stay disjoint from training's random episode seeds in practice
 
 
 class ScenarioError(ValueError):
@@ -104,6 +106,10 @@ class ScenarioConfig(BaseModel):
     def sample(self, seed: int) -> "Episode":
         return sample_episode(self, seed)
 
+    def eval_episode(self, seed: int, episode: int) -> "Episode":
+        """Episode `episode` of evaluation seed `seed`: what eval, rollout, render and scenario show run."""
+        return self.sample(episode_seed(seed, episode))
+
 
 @dataclass(frozen=True)
 class Episode:
@@ -119,6 +125,17 @@ class Episode:
     @property
     def obstacle_moving(self) -> np.ndarray:
         return self.obstacle_speed > 0
+
+
+def episode_seed(seed: int, episode: int) -> int:
+    """The sampler seed of episode `episode` (0, 1, ...) of evaluation seed `seed`.
+
+    The one mapping from the command line's `--seed S --episode K` (eval and rollout: `--seeds`,
+    episodes 0..N-1) to an episode, so every command, method and tier sees the same episodes.
+    """
+    if not 0 <= episode < EVAL_SEED_STRIDE:
+        raise ScenarioError(f"episode index must be in 0..{EVAL_SEED_STRIDE - 1}, got {episode}")
+    return EVAL_SEED_BASE + seed * EVAL_SEED_STRIDE + episode
 
 
 def sample_episode(cfg: ScenarioConfig, seed: int) -> Episode:
