@@ -512,18 +512,24 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def main(argv: list[str] | None = None) -> int:
-    from fcca_mj.reward_api import RewardRejected
-    from fcca_mj.scenario import ScenarioError
-    from fcca_mj.train import TrainError
+# exceptions that mean bad input, by module; looked up only in modules already imported (one that was
+# never imported raised nothing), so that `--help` and light commands do not import torch for TrainError
+USER_ERRORS = {"fcca_mj.scenario": "ScenarioError", "fcca_mj.train": "TrainError",
+               "fcca_mj.reward_api": "RewardRejected"}
 
+
+def _user_errors() -> tuple[type[BaseException], ...]:
+    loaded = [getattr(sys.modules[m], name) for m, name in USER_ERRORS.items() if m in sys.modules]
+    return (CLIError, FileNotFoundError, *loaded)
+
+
+def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)
-    except (CLIError, ScenarioError, TrainError, RewardRejected) as err:
-        print(f"fcca-mj {args.command}: error: {err}", file=sys.stderr)
-        return 2
-    except FileNotFoundError as err:
+    except Exception as err:
+        if not isinstance(err, _user_errors()):
+            raise
         print(f"fcca-mj {args.command}: error: {err}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

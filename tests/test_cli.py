@@ -1,10 +1,44 @@
-"""One meaning per flag: --seed/--episode pick the same episode everywhere, one default tier, clean output errors."""
+"""One meaning per flag: --seed/--episode pick the same episode everywhere; light commands import light modules."""
+
+import json
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from fcca_mj.cli import build_parser, main
 from fcca_mj.scenario import ScenarioConfig, ScenarioError, episode_seed, load_scenario
+
+ROOT = Path(__file__).resolve().parent.parent
+HEAVY = ("torch", "mujoco", "stable_baselines3", "gymnasium", "matplotlib")
+
+
+def _loaded_after(code: str) -> list[str]:
+    """The HEAVY modules a fresh interpreter holds after running `code` (from the checkout under test)."""
+    script = textwrap.dedent(code) + f"\nimport json, sys\nprint(json.dumps([m for m in {HEAVY!r} if m in sys.modules]))"
+    res = subprocess.run([sys.executable, "-c", script], cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0, res.stderr
+    return json.loads(res.stdout.strip().splitlines()[-1])
+
+
+def test_importing_the_cli_and_help_load_no_heavy_module():
+    assert _loaded_after("import fcca_mj.cli") == []
+    loaded = _loaded_after("""
+        import contextlib, io
+        from fcca_mj.cli import main
+        for argv in (["--help"], ["render", "--help"], ["train", "--help"]):
+            with contextlib.redirect_stdout(io.StringIO()):
+                try:
+                    main(argv)
+                except SystemExit:
+                    pass
+        with contextlib.redirect_stdout(io.StringIO()):
+            assert main(["scenario", "show", "complex", "--seed", "1", "--episode", "2"]) == 0
+        """)
+    assert loaded == []
 
 
 def test_one_default_tier_everywhere():
