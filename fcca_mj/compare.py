@@ -64,22 +64,61 @@ def table_markdown(reports: list[dict]) -> str:
     return head + "\n".join(lines) + "\n"
 
 
-def bar_chart(reports: list[dict], out: str | Path) -> None:
+# the chart's panels: (key, y-axis label); time is the mean over successful episodes only
+CHART = (
+    ("success_rate", "success rate [%]"),
+    ("collision_rate", "collision rate [%]"),
+    ("avg_time_s", "time to goal [s] (successful episodes)"),
+    ("formation_error_sum", "formation error f, sum per episode"),
+    ("hazard_incidents", "hazard-zone entries per episode"),
+)
+
+
+def chart_values(report: dict, key: str) -> tuple[float | None, float | None, str]:
+    """(value, spread, label) of one bar; value None with label "n/a" when the report has no value (e.g. the
+    time of a method that never succeeded), so that a missing value never looks like a zero."""
+    v, std = report["metrics"].get(key), report["metrics"].get(f"{key}_std")
+    if v is None:
+        return None, None, "n/a"
+    fmt = next(f for k, _, f, _ in COLUMNS if k == key)
+    scale = 100 if key in PERCENT else 1
+    return v * scale, None if std is None else std * scale, fmt.format(v * scale) + (" %" if key in PERCENT else "")
+
+
+def bar_figure(reports: list[dict]):
+    """One panel per metric, one labelled bar per method; the error bar is the spread across evaluation seeds."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    keys = [c for c in COLUMNS if c[0] in ("success_rate", "avg_time_s", "formation_error_sum", "hazard_incidents")]
-    fig, axes = plt.subplots(1, len(keys), figsize=(4 * len(keys), 3.6))
+    lower = {k: low for k, _, _, low in COLUMNS}
     names = [r["controller"] for r in reports]
-    for ax, (key, title, _, lower) in zip(axes, keys):
-        vals = [(r["metrics"].get(key) or 0.0) * (100 if key in PERCENT else 1) for r in reports]
-        ax.bar(range(len(vals)), vals, color=[f"C{i}" for i in range(len(vals))])
-        ax.set_xticks(range(len(vals)), names, rotation=30, ha="right", fontsize=8)
-        ax.set_title(f"{title} ({'lower' if lower else 'higher'} is better)", fontsize=9)
+    x = range(len(reports))
+    fig, axes = plt.subplots(1, len(CHART), figsize=(3.4 * len(CHART), 3.9), constrained_layout=True)
+    for ax, (key, label) in zip(axes, CHART):
+        cells = [chart_values(r, key) for r in reports]
+        heights = [0.0 if v is None else v for v, _, _ in cells]
+        errs = [0.0 if e is None else e for _, e, _ in cells]
+        bars = ax.bar(x, heights, yerr=errs if any(errs) else None, capsize=3, ecolor="0.3",
+                      color=[f"C{i}" for i in x])
+        ax.bar_label(bars, labels=[t for _, _, t in cells], padding=2, fontsize=8)
+        top = max([h + e for h, e in zip(heights, errs)] + [100.0 if key in PERCENT else 0.0])
+        ax.set_ylim(0, (top or 1.0) * 1.15)  # room for the labels above the highest bar
+        ax.set_xticks(list(x), names, rotation=30, ha="right", fontsize=8)
+        ax.set_ylabel(label, fontsize=8)
+        ax.set_title(f"{'lower' if lower[key] else 'higher'} is better", fontsize=8)
         ax.grid(axis="y", alpha=0.3)
-    fig.tight_layout()
+    r0 = reports[0]
+    fig.suptitle(f"Table II: scenario {r0['scenario']}, tier {r0['tier']} (error bar: spread across evaluation "
+                 "seeds; n/a: no value, e.g. no successful episode to time)", fontsize=9)
+    return fig
+
+
+def bar_chart(reports: list[dict], out: str | Path) -> None:
+    import matplotlib.pyplot as plt
+
+    fig = bar_figure(reports)
     fig.savefig(out, dpi=110)
     plt.close(fig)
 
