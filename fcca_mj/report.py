@@ -10,13 +10,15 @@ writes into the run directory (or --out):
   version side by side (the `WEIGHTS = {...}` of its `reward.py`, read with `ast`, never run),
   with relative links to each version's `reward.py` and the designer's `response.md`; every
   candidate of every iteration with its links; the best version;
-- `metrics.png`: success rate (with its Wilson interval), collision rate, formation error, total
-  time, hazard incidents and average acceleration per iteration (chosen: line; every trained
-  candidate: grey dots; the baseline: dashed, its success interval shaded);
+- `metrics.png`: success rate (with its Wilson interval), collision rate, formation error, time to
+  goal, hazard incidents and average acceleration per iteration (chosen: line; every trained
+  candidate: grey dots; the baseline: dashed, its success interval shaded), one legend for all;
 - `reward_curves.png`: the training curves (`train_log.csv`) of each chosen version against the
   baseline's: training return and evaluation success over environment steps. The training return
   is of each version's own reward (after SB3's reward normalization), so its level does not compare
-  across rewards; its shape (rise and plateau) and the success curve do.
+  across rewards; its shape (rise and plateau) and the success curve do. A version's log is read from
+  its `cand_<j>/train_log.csv` (the tuning loop keeps a copy there), else from its training directory;
+  what cannot be found is named in the figure and on stdout, never left as an empty plot.
 """
 
 from __future__ import annotations
@@ -46,13 +48,13 @@ TABLE_METRICS = (
     ("avg_time_s", "time [s]", 2),
     ("avg_accel", "accel [m/s^2]", 3),
 )
-PLOT_METRICS = (  # the four the task is judged by first, then the two secondary ones
-    ("success_rate", "success rate"),
-    ("collision_rate", "collision rate"),
-    ("formation_error", "formation error (mean f)"),
-    ("avg_time_s", "total time [s] (successful episodes)"),
-    ("hazard_incidents", "hazard incidents / episode"),
-    ("avg_accel", "average |acceleration| [m/s^2]"),
+PLOT_METRICS = (  # the four the task is judged by first, then the two secondary ones: (key, title, y label)
+    ("success_rate", "success rate", "fraction of episodes at the goal"),
+    ("collision_rate", "collision rate", "fraction of episodes with a collision"),
+    ("formation_error", "formation error", "mean formation error f"),
+    ("avg_time_s", "time to goal", "mean time to goal [s], successful episodes"),
+    ("hazard_incidents", "hazard incidents", "hazard-zone entries per episode"),
+    ("avg_accel", "acceleration", "mean |acceleration| [m/s^2]"),
 )
 RATES = frozenset({"success_rate", "collision_rate"})  # drawn on [0, 1]
 
@@ -227,14 +229,14 @@ def plot_metrics(records: list[dict], out: Path, baseline: str | Path | None = N
     fig, axes = plt.subplots(2, 3, figsize=(13, 7), constrained_layout=True)
     base = baseline_eval(baseline)
     switch = next((r["iteration"] for r in records if r["phase"] == "online"), None)
-    for ax, (key, title) in zip(axes.flat, PLOT_METRICS):
+    for ax, (key, title, ylabel) in zip(axes.flat, PLOT_METRICS):
         xs, ys, lo, hi = [], [], [], []
         for r in records:
             for c in r["candidates"]:
                 v = (c.get("metrics") or {}).get(key)
                 if v is not None:
-                    ax.scatter(r["iteration"], v, color="0.7", s=14, zorder=1,
-                               label="every candidate" if not ax.collections else None)
+                    ax.scatter(r["iteration"], v, color="0.6", s=30, marker="x", zorder=3,
+                               label="every trained candidate")
             m = r.get("metrics") or {}
             if m.get(key) is not None:
                 xs.append(r["iteration"])
@@ -267,48 +269,95 @@ def plot_metrics(records: list[dict], out: Path, baseline: str | Path | None = N
             ax.set_ylim(-0.03, 1.03)
         ax.set_title(title)
         ax.set_xlabel("iteration")
+        ax.set_ylabel(ylabel, fontsize=9)
         ax.grid(alpha=0.3)
         if records:
             ax.set_xticks([r["iteration"] for r in records])
             ax.set_xlim(min(r["iteration"] for r in records) - 0.4, max(r["iteration"] for r in records) + 0.4)
-    axes.flat[0].legend(fontsize=8, loc="best")
+    legend = {}  # every entry of every panel, once: a panel may lack one (e.g. no successful episode to time)
+    for ax in axes.flat:
+        for handle, label in zip(*ax.get_legend_handles_labels()):
+            legend.setdefault(label, handle)
+    if legend:
+        fig.legend(legend.values(), legend.keys(), loc="outside lower center", ncol=min(len(legend), 5), fontsize=8)
     fig.savefig(out, dpi=110)
     plt.close(fig)
 
 
-def plot_reward_curves(records: list[dict], out: Path, baseline: str | Path | None = None) -> None:
-    fig, (ax_r, ax_s) = plt.subplots(1, 2, figsize=(12, 4.5), constrained_layout=True)
-    drawn = 0
-    curves = [(f"iter {r['iteration']} (cand {r['chosen']}, {r['scenario']})", r.get("train_dir"), None)
-              for r in records if r["chosen"] is not None]
-    if baseline is not None:
-        curves.append((f"baseline {Path(baseline).name}", str(baseline), "k"))
-    for label, run, color in curves:
-        log = read_train_log(run) if run else {}
-        steps = log.get("env_steps") or []
-        if not steps:
+def curve_logs(records: list[dict], run_dir: Path | None, baseline: str | Path | None):
+    """[(label, colour, train_log columns or None, where it was looked for)] of each chosen version and the
+    baseline: a version's log is its cand_<j>/train_log.csv (kept by the tuning loop), else its training run's."""
+    out = []
+    for r in records:
+        if r["chosen"] is None:
             continue
+        places = [cand_dir(run_dir, r["iteration"], r["chosen"])] if run_dir is not None else []
+        places += [Path(r["train_dir"])] if r.get("train_dir") else []
+        log = next((cols for cols in map(read_train_log, places) if cols.get("env_steps")), None)
+        out.append((f"iter {r['iteration']} (cand {r['chosen']}, {r['scenario']})", None, log, _looked(places)))
+    if baseline is not None:
+        log = read_train_log(baseline)
+        out.append((f"baseline {Path(baseline).name}", "k", log if log.get("env_steps") else None,
+                    _looked([Path(baseline)])))
+    return out
+
+
+def _looked(places: list[Path]) -> str:
+    """Where a train_log.csv was looked for, and what was there."""
+    if not places:
+        return "no training directory recorded"
+    return "; ".join(f"{p / 'train_log.csv'} ({'no rows' if (p / 'train_log.csv').is_file() else 'not found'})"
+                     for p in places)
+
+
+def plot_reward_curves(records: list[dict], out: Path, baseline: str | Path | None = None,
+                       run_dir: Path | None = None) -> list[str]:
+    """Draw the training curves there are; -> one line per version whose curve is missing, and why (also
+    written into the figure). A log without rows is a run shorter than its evaluation period (`eval_every`)."""
+    logs = curve_logs(records, run_dir, baseline)
+    missing = [f"{label}: {where}" for label, _, log, where in logs if log is None]
+    if not logs:
+        missing = ["no chosen version and no baseline: nothing to draw"]
+    drawn = [(label, color, log) for label, color, log, _ in logs if log is not None]
+    note = ("missing training curves (a run shorter than its eval_every writes no rows; a training directory "
+            "that was deleted or is on another machine cannot be read):\n" + "\n".join(missing)) if missing else ""
+    if not drawn:
+        fig = plt.figure(figsize=(12, 2.0 + 0.25 * len(missing)))
+        fig.text(0.02, 0.5, "No training curves to draw.\n\n" + note, fontsize=9, va="center", family="monospace")
+        fig.savefig(out, dpi=110)
+        plt.close(fig)
+        return missing
+    extra = 0.6 + 0.2 * len(missing) if note else 0.0  # inches for the note under the panels
+    layout, ratios = ([["r", "s"], ["note", "note"]], [4.5, extra]) if note else ([["r", "s"]], [1])
+    fig, panels = plt.subplot_mosaic(layout, height_ratios=ratios, figsize=(12, 4.5 + extra), constrained_layout=True)
+    ax_r, ax_s = panels["r"], panels["s"]
+    for label, color, log in drawn:
+        steps = log["env_steps"]
         kw = {"color": color, "lw": 2.0 if color else 1.3}
         ax_r.plot(steps, log.get("train_return", [math.nan] * len(steps)), ".-", label=label, **kw)
         ax_s.plot(steps, log.get("eval_success", [math.nan] * len(steps)), ".-", label=label, **kw)
-        drawn += 1
     ax_r.set_title("training return (own reward, normalized)")
+    ax_r.set_ylabel("mean episode return (normalized reward)")
     ax_s.set_title("evaluation success during training")
+    ax_s.set_ylabel("fraction of evaluation episodes at the goal")
     for ax in (ax_r, ax_s):
         ax.set_xlabel("environment steps")
         ax.grid(alpha=0.3)
     ax_s.set_ylim(-0.05, 1.05)
-    if drawn:
-        ax_s.legend(fontsize=8, loc="best")
-    else:
-        ax_r.text(0.5, 0.5, "no train_log.csv rows\n(eval_every > total_steps?)", ha="center", va="center",
-                  transform=ax_r.transAxes)
+    ax_s.legend(fontsize=8, loc="best")
+    if note:
+        panels["note"].axis("off")
+        panels["note"].text(0, 1, note, fontsize=8, color="0.3", va="top", family="monospace",
+                            transform=panels["note"].transAxes)
     fig.savefig(out, dpi=110)
     plt.close(fig)
+    return missing
 
 
-def write_report(run_dir: str | Path, baseline: str | Path | None = None, out: str | Path | None = None) -> dict:
-    """Write report.md, metrics.png, reward_curves.png; -> {name: path}."""
+def write_report(run_dir: str | Path, baseline: str | Path | None = None, out: str | Path | None = None,
+                 log=print) -> dict:
+    """Write report.md, metrics.png, reward_curves.png; -> {name: path}. Training curves that cannot be
+    found are named through `log` (and in the figure)."""
     run_dir = Path(run_dir)
     run, records = load_run(run_dir)
     if baseline is not None and not (Path(baseline) / "train_log.csv").is_file():
@@ -322,5 +371,7 @@ def write_report(run_dir: str | Path, baseline: str | Path | None = None, out: s
     tmp.write_text(text, encoding="utf-8")
     tmp.replace(paths["report"])
     plot_metrics(records, paths["metrics"], baseline)
-    plot_reward_curves(records, paths["reward_curves"], baseline)
+    missing = plot_reward_curves(records, paths["reward_curves"], baseline, run_dir)
+    for line in missing:
+        log(f"reward_curves.png: {line}")
     return paths

@@ -28,7 +28,8 @@ Storage (a version is never edited in place):
     rewards/<run>/iter_<k>/iteration.json      the iteration's record; written last: iteration complete
     rewards/<run>/iter_<k>/cand_<j>/           reward.py, eval.json, components.json, result.json,
                                                prompt.md, response.md, attempt_<a>/..., attempts.json,
-                                               design.json, done; policy.zip (+ vecnormalize.pkl) if chosen
+                                               design.json, done; policy.zip (+ vecnormalize.pkl) and
+                                               train_log.csv if chosen
     runs/<run>/iter_<k>/cand_<j>/              the training run dir (TensorBoard, checkpoints, train_log.csv)
 
 A candidate is built in `iter_<k>/.cand_<j>.partial/` and renamed to `cand_<j>` (one `os.replace`)
@@ -807,6 +808,8 @@ def tune(cfg: TuneConfig, root: str | Path | None = None, resume: bool = False, 
                 cdir = cand_dir(run_dir, k, chosen)
                 src = results[chosen]
                 copy_policy(Path(src["train_dir"]), cdir)
+                if (Path(src["train_dir"]) / "train_log.csv").is_file():  # the report's curves, where runs/ is not
+                    shutil.copy2(Path(src["train_dir"]) / "train_log.csv", cdir / "train_log.csv")
                 source = (cdir / "reward.py").read_text(encoding="utf-8")
                 rec.update(metrics=src["metrics"], components=src["components"], reward_source=source,
                            reward_sha256=hashlib.sha256(source.encode()).hexdigest(),

@@ -112,3 +112,36 @@ def test_terms_are_read_without_running_the_file():
     assert terms_of(NO_WEIGHTS, {"progress": {}, "(total)": {}}) == {"progress": None}
     assert terms_of("WEIGHTS = {'goal': some_call()}\n", None) is None  # not a literal: not guessed
     assert terms_of("def broken(:\n", {}) is None
+
+
+def test_reward_curves_name_what_is_missing(tmp_path):
+    """A chosen version's curve comes from its cand_<j>/train_log.csv; the others are named, on stdout and in the
+    figure, never left as an empty plot."""
+    import matplotlib.pyplot as plt
+
+    run_dir = make_run(tmp_path)
+    (run_dir / "iter_1" / "cand_0" / "train_log.csv").write_text("env_steps,train_return,eval_success\n500,1,0.1\n")
+    (run_dir / "iter_2" / "cand_0" / "train_log.csv").write_text("env_steps,train_return,eval_success\n")
+    said, texts = [], []
+    real_savefig = plt.Figure.savefig
+
+    def savefig(fig, *a, **k):  # every text the figure shows
+        texts.extend(t.get_text() for t in fig.findobj(plt.Text))
+        return real_savefig(fig, *a, **k)
+
+    plt.Figure.savefig, saved = savefig, plt.Figure.savefig
+    try:
+        write_report(run_dir, out=tmp_path / "out", log=said.append)
+    finally:
+        plt.Figure.savefig = saved
+    assert len(said) == 2 and all(s.startswith("reward_curves.png: ") for s in said)
+    assert "iter 0 (cand 0, simple)" in said[0] and "iter_0/cand_0/train_log.csv (not found)" in said[0]
+    assert "iter 2 (cand 0, complex)" in said[1] and "(no rows)" in said[1]
+    shown = "\n".join(texts)
+    assert "iter 1 (cand 0, complex)" in shown  # the curve drawn, in the legend
+    assert "(not found)" in shown and "(no rows)" in shown
+    for k in (1, 2):  # nothing at all to draw: the figure says so
+        (run_dir / f"iter_{k}" / "cand_0" / "train_log.csv").unlink()
+    said.clear()
+    write_report(run_dir, out=tmp_path / "out", log=said.append)
+    assert len(said) == 3
