@@ -102,3 +102,16 @@ def test_with_active_obstacles_parks_the_rest_far_from_the_team():
             assert len(pts) == 0 or np.linalg.norm(pts[:, None] - team[None], axis=-1).min() > 5.0
             assert (np.abs(pts) < cfg.arena_half).all()
         assert with_active_obstacles(cfg, ep, cfg.n_obstacles) is ep
+
+
+def test_layout_legend_names_every_kind_of_thing(tmp_path):
+    from fcca_mj.plots import plot_layout
+
+    cfg = load_scenario("dense")
+    labels = plot_layout(cfg, cfg.sample(0), tmp_path / "layout.png")
+    assert (tmp_path / "layout.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    for want in ("robot 0", "goal (tolerance", "goal triangle", "moving obstacle", "patrol", "static obstacle",
+                 "hazard zone", "obstacle region"):
+        assert any(want in label for label in labels), (want, labels)
+    open_labels = plot_layout(load_scenario("open"), load_scenario("open").sample(0), tmp_path / "open.png")
+    assert not any("obstacle" in label for label in open_labels)  # no entry for what is not drawn
