@@ -7,11 +7,15 @@ The backend is picked when the first `SceneRenderer` is made, not when mujoco is
 so it works even when mujoco was imported before this module. When nothing works the error
 says what to install.
 
-Scene: the tier's own model (the wheeled tier's arena has `top` and `perspective` cameras; the
-planar model has none, so free cameras with the same framing are made with `mujoco.MjvCamera`),
-plus user geoms drawn into `renderer.scene` each frame: the goal discs (goal tolerance) and the
-desired triangle, each robot's scenario footprint (the 0.3 m radius collisions are judged on),
-the current formation's edges, and obstacle footprints.
+Scene: the tier's own model, framed by a free camera (`top`: straight down on the episode's extent,
+its starts, goals and obstacle paths with a margin, never more than the arena; `follow`: the team's
+centroid; `perspective`: the wheeled arena's named camera, or a free one with the same framing), plus
+user geoms drawn into `renderer.scene` each frame: the goals (tolerance disc, ring and cross in the
+robot's colour) and the desired triangle, each robot's scenario footprint (the 0.3 m radius collisions
+are judged on) and its trail, the current formation's edges, and the obstacles' footprints, moving ones
+red with their patrol path, static ones grey (the model's obstacle bodies are tinted the same). Text is
+burned into each frame with Pillow: time, step and the episode's state (running, success, collision,
+timeout) in the top-left corner and a legend of the colours in the bottom-right.
 """
 
 from __future__ import annotations
@@ -141,7 +145,7 @@ def make_renderer(model: mujoco.MjModel, width: int, height: int, msaa: bool = T
     if not msaa:
         model.vis.quality.offsamples = 0  # read once, when the render context is made
     try:
-        return mujoco.Renderer(model, height=height, width=width, max_geom=model.ngeom + 256)
+        return mujoco.Renderer(model, height=height, width=width, max_geom=model.ngeom + 512)
     except Exception as err:
         raise RenderError(f"could not make a {width} x {height} renderer on {name}: {err}. {INSTALL_HINT}") from err
     finally:
@@ -152,6 +156,14 @@ def make_renderer(model: mujoco.MjModel, width: int, height: int, msaa: bool = T
 
 # ------------------------------------------------------------------------------------------- scene
 
+MOVING_RGB = (0.90, 0.25, 0.15)  # moving obstacles (as in the layout and trajectory plots)
+STATIC_RGB = (0.45, 0.45, 0.50)  # static obstacles
+DESIRED_RGBA = (1.0, 0.80, 0.05, 0.95)  # the goal triangle
+CURRENT_RGBA = (1.0, 1.0, 1.0, 1.0)  # the team's current formation
+STATE_RGB = {"running": (255, 255, 255), "success": (90, 220, 90), "timeout": (255, 200, 60)}  # else red
+TOP_MARGIN = 1.5  # [m] around the episode's extent in the top view: room for detours and the footprints
+TRAIL_SEGMENTS = 60  # per robot: a whole episode's trail at a fixed geom cost
+
 
 def _rgb(name: str) -> tuple[float, float, float]:
     from matplotlib.colors import to_rgb
@@ -159,11 +171,20 @@ def _rgb(name: str) -> tuple[float, float, float]:
     return to_rgb(name)
 
 
+def _font(size: int):
+    """DejaVu Sans (shipped with matplotlib) at `size` px, so the text looks the same on every machine."""
+    from matplotlib import font_manager
+    from PIL import ImageFont
+
+    return ImageFont.truetype(font_manager.findfont("DejaVu Sans"), size)
+
+
 class SceneRenderer:
     """Frames of one `FCCATask` env: `frame(env_id)` -> (H, W, 3) uint8. Close it when done.
 
     quality: "full" (4x multisampling and the floor's reflection), "fast" (neither: about 5x
     faster on a software rasterizer) or "auto" (fast on llvmpipe/OSMesa, full on a GPU).
+    decorations=False draws the bare model: no markers, trails, tint or text.
     """
 
     def __init__(self, task, width: int = 640, height: int = 480, camera: str = "top", decorations: bool = True,
@@ -185,23 +206,26 @@ class SceneRenderer:
             self.renderer.scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = 0
         self.option = mujoco.MjvOption()
         self.camera = self._camera(camera)
+        self.view: tuple[np.ndarray, float] | None = None  # top view: (centre [m], half of the image height [m])
+        self._framed = None  # the episode the top view was last framed on
         from fcca_mj.plots import ROBOT_COLORS
 
         self.colors = [_rgb(ROBOT_COLORS[i % len(ROBOT_COLORS)]) for i in range(task.n)]
-        self._robot_root = self._robot_bodies()
+        self._robot_root = self._root_index("robot")
+        self._obstacle_root = self._root_index("obstacle")
+        self._trails: dict[int, tuple[object, int, list[np.ndarray]]] = {}  # env -> (episode, step, positions)
+        self._legend = self._make_legend() if decorations and height >= 360 else None  # else it hides the scene
+        self._text_font = _font(max(9, height // 32)) if decorations else None
 
     # cameras
-    def _camera(self, name: str) -> int | mujoco.MjvCamera:
-        """A named model camera when the model has it, else a free camera with the same framing."""
-        if name != "follow" and mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_CAMERA, name) >= 0:
+    def _camera(self, name: str) -> int | str | mujoco.MjvCamera:
+        """The model's `perspective` camera when it has one, else a free camera."""
+        if name == "perspective" and mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_CAMERA, name) >= 0:
             return name
         cam = mujoco.MjvCamera()
         cam.type = mujoco.mjtCamera.mjCAMERA_FREE
         half = self.task.cfg.arena_half
-        fovy = float(self.model.vis.global_.fovy)
-        if name == "top":
-            cam.lookat[:] = [0.0, 0.0, 0.0]
-            cam.distance = (half + 0.6) / np.tan(np.radians(fovy) / 2)
+        if name == "top":  # framed on each episode in `_frame_top`
             cam.azimuth, cam.elevation = 90.0, -89.99  # +x to the right, +y up in the image
         elif name == "perspective":  # from the start corner, as the arena's named camera
             cam.lookat[:] = [0.0, 0.0, 0.0]
@@ -210,14 +234,30 @@ class SceneRenderer:
             cam.distance, cam.azimuth, cam.elevation = 7.0, 60.0, -40.0
         return cam
 
-    def _robot_bodies(self) -> np.ndarray:
-        """Root body id -> robot index (-1 for anything else), from the body names robot<i>..."""
+    def _frame_top(self, env_id: int) -> None:
+        """Point the top camera at the episode's starts, goals and obstacle paths, all of them in the image."""
+        ep = self.task.episodes[env_id]
+        if ep is self._framed:
+            return
+        self._framed = ep
+        reach = self.task.cfg.arena_half + 0.3
+        pts = np.concatenate([ep.starts, ep.goals, ep.obstacle_start, ep.obstacle_end])
+        lo = np.maximum(pts.min(axis=0) - TOP_MARGIN, -reach)
+        hi = np.minimum(pts.max(axis=0) + TOP_MARGIN, reach)
+        centre = (lo + hi) / 2
+        half = max((hi - lo)[1] / 2, (hi - lo)[0] / 2 * self.height / self.width)  # fovy is the vertical angle
+        self.view = (centre, float(half))
+        self.camera.lookat[:] = [centre[0], centre[1], 0.0]
+        self.camera.distance = half / np.tan(np.radians(float(self.model.vis.global_.fovy)) / 2)
+
+    def _root_index(self, prefix: str) -> np.ndarray:
+        """Body id -> index i of its root body named <prefix><i>... (-1 for any other body)."""
         import re
 
         m = self.model
         out = np.full(m.nbody, -1)
         for b in range(m.nbody):
-            hit = re.match(r"robot(\d+)", m.body(int(m.body_rootid[b])).name or "")
+            hit = re.match(prefix + r"(\d+)", m.body(int(m.body_rootid[b])).name or "")
             if hit:
                 out[b] = int(hit.group(1))
         return out
@@ -231,6 +271,7 @@ class SceneRenderer:
         mujoco.mjv_initGeom(g, int(gtype), np.asarray(size, dtype=float), np.asarray(pos, dtype=float),
                             np.eye(3).ravel() if mat is None else mat, np.asarray(rgba, dtype=np.float32))
         g.category = int(mujoco.mjtCatBit.mjCAT_DECOR)
+        g.specular = g.reflectance = 0.0  # flat colours, as in the legend, under the wheeled arena's lights
         scn.ngeom += 1
         return g
 
@@ -243,37 +284,138 @@ class SceneRenderer:
     def _disc(self, center, radius, rgba, z) -> None:
         self._add(mujoco.mjtGeom.mjGEOM_CYLINDER, [radius, 0.003, 0.0], [center[0], center[1], z], rgba)
 
+    def _ring(self, center, radius, width, rgba, z, n=16) -> None:
+        ang = np.linspace(0, 2 * np.pi, n + 1)
+        pts = np.asarray(center) + radius * np.stack([np.cos(ang), np.sin(ang)], axis=1)
+        for a, b in zip(pts[:-1], pts[1:]):
+            self._segment(a, b, width, rgba, z)
+
+    def _trail(self, env_id: int, pos: np.ndarray) -> list[np.ndarray]:
+        """The robots' positions at every step of the current episode seen so far (a new episode restarts it)."""
+        ep, step = self.task.episodes[env_id], int(self.task.step_count[env_id])
+        seen = self._trails.get(env_id)
+        if seen is None or seen[0] is not ep or step < seen[1]:
+            seen = (ep, step, [pos.copy()])
+        elif step > seen[1]:
+            seen = (ep, step, seen[2] + [pos.copy()])
+        self._trails[env_id] = seen
+        return seen[2]
+
+    def _tint_obstacles(self, moving: np.ndarray) -> None:
+        """Colour the model's obstacle bodies moving-red or static-grey, keeping their shading."""
+        scn = self.renderer.scene
+        for k in range(scn.ngeom):
+            g = scn.geoms[k]
+            if g.objtype != int(mujoco.mjtObj.mjOBJ_GEOM) or g.objid < 0:
+                continue
+            j = self._obstacle_root[self.model.geom_bodyid[g.objid]]
+            if j >= 0:
+                shade = 0.55 + 0.45 * float(np.mean(g.rgba[:3]))
+                g.rgba[:3] = np.asarray(MOVING_RGB if moving[j] else STATIC_RGB) * shade
+
     def _decorate(self, env_id: int) -> None:
         task, cfg = self.task, self.task.cfg
+        ep = task.episodes[env_id]
         goals = task.goals[env_id]
         pos = task.sim.robot_pos()[env_id]
         opos = task.sim.obstacle_pos()[env_id]
-        n = task.n
+        n, cross = task.n, 0.6 * cfg.goal_tolerance
+        trail = np.asarray(self._trail(env_id, pos))  # (T, N, 2)
+        stride = max(1, int(np.ceil((len(trail) - 1) / TRAIL_SEGMENTS)))
+        idx = sorted(set(range(0, len(trail), stride)) | {len(trail) - 1})
+        moving = ep.obstacle_moving
+        self._tint_obstacles(moving)
+        for k in range(len(opos)):  # under everything else: the patrol path of a moving obstacle
+            if moving[k]:
+                self._segment(ep.obstacle_start[k], ep.obstacle_end[k], 0.03, (*MOVING_RGB, 0.3), 0.006)
+            self._disc(opos[k], cfg.obstacle_radius, (*(MOVING_RGB if moving[k] else STATIC_RGB), 1.0), 0.009)
         for i in range(n):
             c = self.colors[i]
-            self._disc(goals[i], cfg.goal_tolerance, (*c, 0.45), 0.006)  # goal marker
-            self._disc(pos[i], cfg.robot_radius, (*c, 0.30), 0.012)  # scenario footprint
+            self._disc(goals[i], cfg.goal_tolerance, (*c, 0.30), 0.005)  # goal: disc, ring and cross
+            self._ring(goals[i], cfg.goal_tolerance, 0.035, (*c, 1.0), 0.007)
+            g = goals[i]
+            self._segment(g - [cross, cross], g + [cross, cross], 0.025, (*c, 1.0), 0.007)
+            self._segment(g - [cross, -cross], g + [cross, -cross], 0.025, (*c, 1.0), 0.007)
+            for a, b in zip(idx[:-1], idx[1:]):
+                self._segment(trail[a, i], trail[b, i], 0.04, (*c, 0.8), 0.010)
+            self._disc(pos[i], cfg.robot_radius + 0.05, (0.05, 0.05, 0.05, 1.0), 0.011)  # outline
+            self._disc(pos[i], cfg.robot_radius, (*c, 1.0), 0.014)  # scenario footprint
         for i in range(n):
             j = (i + 1) % n
-            self._segment(goals[i], goals[j], 0.03, (1.0, 0.85, 0.1, 0.9), 0.02)  # desired triangle
-            self._segment(pos[i], pos[j], 0.015, (1.0, 1.0, 1.0, 0.6), 0.25)  # current formation
-        for k in range(len(opos)):
-            self._disc(opos[k], cfg.obstacle_radius, (0.85, 0.2, 0.15, 0.25), 0.009)
+            self._segment(goals[i], goals[j], 0.04, DESIRED_RGBA, 0.02)  # desired triangle
+            self._segment(pos[i], pos[j], 0.05, (0.0, 0.0, 0.0, 1.0), 0.24)  # current formation, outlined
+            self._segment(pos[i], pos[j], 0.03, CURRENT_RGBA, 0.25)  # so that it shows on light and dark floors
 
     def _update(self, env_id: int, decorate: bool) -> None:
         data = self.task.sim.data(env_id)
         cam = self.camera
-        if isinstance(cam, mujoco.MjvCamera) and self.camera_name == "follow":
+        if self.camera_name == "top":
+            self._frame_top(env_id)
+        elif isinstance(cam, mujoco.MjvCamera) and self.camera_name == "follow":
             cam.lookat[:2] = self.task.sim.robot_pos()[env_id].mean(axis=0)
             cam.lookat[2] = 0.0
         self.renderer.update_scene(data, camera=cam, scene_option=self.option)
         if decorate:
             self._decorate(env_id)
 
+    # text
+    def _make_legend(self) -> np.ndarray:
+        """The legend as an RGBA image (drawn once, blended into every frame)."""
+        from PIL import Image, ImageDraw
+
+        font = _font(max(10, self.height // 40))
+        size = font.size
+        rows = [(f"robot {i}", "disc", c) for i, c in enumerate(self.colors)]
+        rows += [("goal (tolerance)", "ring", (0.8, 0.8, 0.8)), ("desired triangle", "line", DESIRED_RGBA[:3]),
+                 ("current formation", "line", CURRENT_RGBA[:3])]
+        cfg = self.task.cfg
+        rows += [("moving obstacle", "disc", MOVING_RGB)] if cfg.n_moving else []
+        rows += [("static obstacle", "disc", STATIC_RGB)] if cfg.n_obstacles > cfg.n_moving else []
+        pad, line = size // 2, int(size * 1.35)
+        width = pad * 3 + size + max(int(font.getlength(t)) for t, _, _ in rows)
+        img = Image.new("RGBA", (width, pad * 2 + line * len(rows)), (0, 0, 0, 150))
+        draw = ImageDraw.Draw(img)
+        for r, (text, mark, rgb) in enumerate(rows):
+            y = pad + r * line
+            col = tuple(int(255 * v) for v in rgb) + (255,)
+            box = (pad, y + size // 8, pad + size - 1, y + size - 1 - size // 8)
+            if mark == "disc":
+                draw.ellipse(box, fill=col)
+            elif mark == "ring":
+                draw.ellipse(box, outline=col, width=max(1, size // 6))
+            else:
+                draw.line((pad, y + size // 2, pad + size, y + size // 2), fill=col, width=max(2, size // 5))
+            draw.text((pad * 2 + size, y), text, font=font, fill=(255, 255, 255, 255))
+        return np.asarray(img)
+
+    def _overlay(self, img: np.ndarray, env_id: int) -> np.ndarray:
+        """Burn time, step and the episode's state (top left) and the legend (bottom right) into the frame."""
+        from PIL import Image, ImageDraw
+
+        task = self.task
+        step = int(task.step_count[env_id])
+        state = task.outcome(env_id)
+        frame = Image.fromarray(img)
+        if self._legend is not None:
+            legend = Image.fromarray(self._legend)
+            # bottom right: the scenarios start the team bottom left and put the goals top right
+            frame.paste(legend, (self.width - legend.width - 4, self.height - legend.height - 4), legend)
+        draw = ImageDraw.Draw(frame, "RGBA")
+        font = self._text_font
+        lines = [(f"t {step * task.cfg.dt:5.1f} s   step {step}/{task.cfg.n_steps}", (255, 255, 255)),
+                 (state, STATE_RGB.get(state, (255, 80, 70)))]
+        line = int(font.size * 1.3)
+        width = max(int(font.getlength(t)) for t, _ in lines) + font.size
+        draw.rectangle((0, 0, width, line * len(lines) + font.size // 2), fill=(0, 0, 0, 150))
+        for r, (text, rgb) in enumerate(lines):
+            draw.text((font.size // 2, font.size // 4 + r * line), text, font=font, fill=rgb)
+        return np.asarray(frame)
+
     def frame(self, env_id: int = 0) -> np.ndarray:
         """The current state of env env_id as an RGB image (H, W, 3) uint8."""
         self._update(env_id, self.decorations)
-        return self.renderer.render()
+        img = self.renderer.render()
+        return self._overlay(img, env_id) if self.decorations else img
 
     def robot_pixels(self, env_id: int = 0) -> list[np.ndarray]:
         """Per robot, the (row, col) image coordinates of its pixels (a segmentation render, no decorations)."""
@@ -379,14 +521,16 @@ def render_episode(cfg, tier: str, actor: Callable, episode_seed: int, out: str 
         if renderer is not None:
             renderer.close()
     metrics = task.episode_metrics(0, term, trunc)
+    outcome = task.outcome(0)
     if trajectory is not None:
         from fcca_mj.plots import plot_trajectory
 
         Path(trajectory).parent.mkdir(parents=True, exist_ok=True)
         plot_trajectory(cfg, task.episodes[0], np.asarray(robot_xy), np.asarray(obstacle_xy), trajectory,
-                        title=title or f"{cfg.name} / {tier}, episode seed {episode_seed}",
+                        title=(title or f"{cfg.name} / {tier}, episode seed {episode_seed}")
+                        + f": {outcome} after {steps * cfg.dt:.1f} s",
                         every=max(1, int(round(1.0 / cfg.dt))))
-    return {"metrics": metrics, "frames": frames, "steps": steps, "ended": term or trunc,
+    return {"metrics": metrics, "outcome": outcome, "frames": frames, "steps": steps, "ended": term or trunc,
             "backend": gl_backend() if out is not None else None, "quality": quality_used,
             "wall_s": time.perf_counter() - t0,
             "render_fps": frames / render_s if render_s > 0 else None, "video": str(out) if out else None,

@@ -349,6 +349,16 @@ class FCCATask:
         return out
 
     # -- metrics ----------------------------------------------------------------------------------------
+    def outcome(self, i: int) -> str:
+        """Env i's episode so far, in words: running, success, collision (robot/obstacle), out of bounds, timeout."""
+        if self._arrived_at[i] >= 0:
+            return "success"
+        if self._out[i]:
+            return "out of bounds"
+        if self._obs_coll[i] or self._rob_coll[i]:
+            return "collision (" + ("obstacle" if self._obs_coll[i] else "robot") + ")"
+        return "timeout" if self.step_count[i] >= self.cfg.n_steps else "running"
+
     def episode_metrics(self, i: int, terminated: bool, truncated: bool) -> EpisodeMetrics:
         success = bool(self._arrived_at[i] >= 0)
         steps = int(self.step_count[i])

@@ -65,14 +65,40 @@ def test_robot_pixels_move_with_the_robots(tier):
         moved = task.sim.robot_pos()[0] - p0
     assert all(len(p) > 0 for p in after_px)
     after = [p.mean(axis=0) for p in after_px]
-    scale = 240 / (2 * (cfg.arena_half + 0.6)) if tier == "planar" else None  # px per m of the free camera
+    scale = 240 / (2 * r.view[1])  # px per m of the top camera, framed on the episode
     for i in range(task.n):
         d_rc = after[i] - before[i]
         d_img = np.array([d_rc[1], -d_rc[0]])  # (col, -row): +x right, +y up
         cos = d_img @ moved[i] / (np.linalg.norm(d_img) * np.linalg.norm(moved[i]))
         assert cos > 0.95, (i, d_img, moved[i])
-        if scale is not None:
-            assert np.linalg.norm(d_img) == pytest.approx(scale * np.linalg.norm(moved[i]), rel=0.25)
+        assert np.linalg.norm(d_img) == pytest.approx(scale * np.linalg.norm(moved[i]), rel=0.25)
+
+
+def test_frame_shows_robots_markers_and_the_episode_state():
+    """Robots' footprints in their colour cover a fair area, the text box says time, step and state, and the
+    state follows the episode (a collision is shown as one)."""
+    from fcca_mj.plots import ROBOT_COLORS
+    from fcca_mj.render import _rgb
+
+    cfg = load_scenario("simple")
+    task = FCCATask(cfg, "planar", n_envs=1)
+    task.reset([0], [episode_seed(0, 0)])
+    with SceneRenderer(task, 480, 360, "top") as r, SceneRenderer(task, 480, 360, "top", decorations=False) as bare:
+        img, plain = r.frame(0).astype(int), bare.frame(0).astype(int)
+        for i in range(task.n):  # the footprint's flat colour, not the model's own small body
+            colour = 255 * np.asarray(_rgb(ROBOT_COLORS[i]))
+            assert (np.abs(img - colour).max(axis=-1) < 40).sum() > 150, i
+        box = np.abs(img - plain)[:30, :170].max(axis=-1)
+        assert (box > 60).sum() > 300  # the text box: time, step, state
+        text = (img[:30, :170] > 200).all(axis=-1)  # white text on a dark box
+        assert text.sum() > 80
+        legend = np.abs(img - plain)[-150:, -130:].max(axis=-1)  # the legend in the bottom-right corner
+        assert (legend > 60).sum() > 1000
+        assert task.outcome(0) == "running"
+        task._obs_coll[0] = True
+        assert task.outcome(0) == "collision (obstacle)"
+        red = r.frame(0)[:30, :170].astype(int)
+        assert ((red[..., 0] > 200) & (red[..., 1] < 120)).sum() > 10  # the state is written in red
 
 
 def test_cameras_and_bad_options():
