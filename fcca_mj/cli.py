@@ -7,7 +7,7 @@ import json
 import sys
 from pathlib import Path
 
-from fcca_mj import REWARDS
+from fcca_mj import REWARDS, __version__, shipped
 
 
 class CLIError(Exception):
@@ -105,10 +105,10 @@ def cmd_train(args) -> int:
     if args.total_steps is not None:
         _positive("total-steps", args.total_steps)
     kwargs.update(_parse_sets(args.set))
-    reward = Path(kwargs.get("reward", REWARDS / "human"))
+    reward = shipped(kwargs.get("reward", REWARDS / "human"))
     if not (reward / "reward.py").exists() and not (reward.suffix == ".py" and reward.exists()):
-        raise CLIError(f"--reward {reward}: no reward.py there; give a directory holding reward.py "
-                       f"(e.g. rewards/human) or a .py file")
+        raise CLIError(f"--reward {reward}: no reward.py there; give a directory holding reward.py, a .py file "
+                       f"or a shipped reward's name (e.g. rewards/human)")
     _scenario(kwargs.get("scenario", "complex"))
     cfg = make_config(**kwargs)
     out = Path(args.out) if args.out else Path("runs") / f"{Path(cfg.reward).name}_{cfg.scenario}_s{cfg.seed}"
@@ -200,7 +200,7 @@ def cmd_tune(args) -> int:
             run = tune(cfg, root=path.resolve().parent, resume=True)
         else:
             if not args.run:
-                raise CLIError("--run NAME is required (or --resume rewards/<run> to continue one)")
+                raise CLIError("--run NAME is required (or --resume runs/tune/<run> to continue one)")
             cfg = make_tune_config(**{k: v for k, v in options.items() if v is not None})
             run = tune(cfg, root=args.root)
     except (TuneError, DesignerError) as err:
@@ -315,6 +315,7 @@ def cmd_export(args) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="fcca-mj", description=__doc__)
+    parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
 
     p = sub.add_parser("rollout", help="run a classic controller and write the metrics JSON")
@@ -376,7 +377,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--designer", default=None, choices=["scripted", "anthropic", "openai", "replay", "manual"],
                    help="who writes the rewards (default: scripted, the offline non-LLM baseline; manual: you "
                         "paste each prompt into a chat LLM and save its reply)")
-    p.add_argument("--run", default=None, help="run name: rewards/<run>/ (and runs/<run>/ for training dirs)")
+    p.add_argument("--run", default=None, help="run name: runs/tune/<run>/ (and runs/train/<run>/ for training dirs)")
     p.add_argument("--iterations", type=int, default=None, help="total iterations, both phases (default 5)")
     p.add_argument("--candidates", type=int, default=None, help="K reward candidates per iteration (default 1)")
     p.add_argument("--total-steps", type=int, default=None, help="environment-step budget per candidate")
@@ -409,20 +410,23 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--warm-train", action="append", default=None, metavar="KEY=VALUE",
                    help="an override for the iterations that warm-start from the last chosen version, over --train, "
                         "e.g. --warm-train learning_rate=1e-4; repeatable")
-    p.add_argument("--root", default=None, help="rewards root (default: $FCCA_REWARDS_DIR or <repo>/rewards)")
-    p.add_argument("--runs-root", default=None, help="training runs root (default: $FCCA_RUNS_DIR or <repo>/runs)")
-    p.add_argument("--resume", default=None, metavar="REWARDS/RUN", help="continue a stopped run where it stopped")
+    p.add_argument("--root", default=None, help="where <run>/ is written (default: $FCCA_REWARDS_DIR or runs/tune)")
+    p.add_argument("--runs-root", default=None, help="training runs root (default: $FCCA_RUNS_DIR or runs/train)")
+    p.add_argument("--resume", default=None, metavar="RUN_DIR", help="continue a stopped run where it stopped "
+                   "(e.g. runs/tune/<run>)")
     p.set_defaults(func=cmd_tune)
 
     p = sub.add_parser("report", help="Table I (report.md) and plots of a tuning run")
-    p.add_argument("run_dir", help="rewards/<run>")
+    p.add_argument("run_dir", help="a tuning run directory, e.g. runs/tune/<run> or rewards/scripted_demo")
     p.add_argument("--baseline", default=None, help="a training run of the human reward (runs/...) to compare")
-    p.add_argument("--out", default=None, help="output directory (default: the run directory)")
+    p.add_argument("--out", default=None, help="output directory (default: <run_dir>/report, or "
+                   "runs/report/<run> for a run shipped with the package)")
     p.set_defaults(func=cmd_report)
 
     p = sub.add_parser("compare", help="several eval JSONs into the paper's Table II (markdown, JSON, bar chart)")
     p.add_argument("reports", nargs="+", help="eval JSON files from `fcca-mj eval` / `rollout`")
-    p.add_argument("--out", default="comparison", help="output prefix: <out>.md, <out>.json, <out>.png")
+    p.add_argument("--out", default=str(Path("runs") / "comparison"),
+                   help="output prefix: <out>.md, <out>.json, <out>.png (default: runs/comparison)")
     p.set_defaults(func=cmd_compare)
 
     p = sub.add_parser("scenario", help="inspect scenarios")

@@ -1,6 +1,6 @@
 """The three env APIs over one `FCCATask`.
 
-- `FCCAEnv`: Gymnasium, registered as `fcca_mj/FCCA-v0`; the joint view (all
+- `FCCAEnv`: Gymnasium, registered as `fcca_mj/FCCA-v0` by `import fcca_mj`; the joint view (all
   agents' observations and actions, the team reward).
 - `FCCAParallelEnv`: PettingZoo `ParallelEnv`, one entry per robot.
 - `FCCAVecEnv`: an SB3 `VecEnv` with one slot per agent per environment, so one
@@ -238,6 +238,3 @@ class FCCAVecEnv(VecEnv):
         if indices is None:
             return range(self.num_envs)
         return [indices] if isinstance(indices, int) else indices
-
-
-gym.register(id="fcca_mj/FCCA-v0", entry_point="fcca_mj.env:FCCAEnv", max_episode_steps=None)

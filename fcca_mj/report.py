@@ -1,8 +1,9 @@
 """Report of a tuning run: the metrics per iteration (the paper's Table I) and two figures.
 
-    fcca-mj report rewards/<run> [--baseline runs/<human run>] [--out DIR]
+    fcca-mj report runs/tune/<run> [--baseline runs/<human run>] [--out DIR]
 
-writes into the run directory (or --out):
+writes into --out (default: `<run>/report/`; for a run that ships with the package, e.g.
+`rewards/scripted_demo`, `runs/report/<run>/`: the shipped files are never written over):
 
 - `report.md`: one row per iteration (the chosen candidate's metrics on its evaluation
   episodes, with the 95 % Wilson interval of its success), with a baseline run its own final
@@ -32,7 +33,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
-from fcca_mj import ROOT  # noqa: E402
+from fcca_mj import REWARDS, shipped  # noqa: E402
 from fcca_mj.designers.scripted import read_weights  # noqa: E402
 from fcca_mj.tune import SELECTION_ORDER, best_record, cand_dir, load_run, read_json, success_interval  # noqa: E402
 
@@ -100,11 +101,9 @@ def baseline_reward(baseline: str | Path | None) -> Path | None:
     reward = read_json(config).get("reward")
     if not reward:
         return None
-    for path in (Path(reward), ROOT / reward):  # stored as given, often relative to the repository
-        path = path / "reward.py" if path.is_dir() else path
-        if path.is_file():
-            return path
-    return None
+    path = shipped(reward)  # stored as given: relative to where it ran, or a shipped name
+    path = path / "reward.py" if path.is_dir() else path
+    return path if path.is_file() else None
 
 
 def link(target: Path, out: Path, text: str) -> str:
@@ -307,14 +306,21 @@ def plot_reward_curves(records: list[dict], out: Path, baseline: str | Path | No
     plt.close(fig)
 
 
+def default_out(run_dir: Path) -> Path:
+    """<run>/report/, or runs/report/<run>/ for a shipped run (the package's files are not to be written)."""
+    if run_dir.resolve().is_relative_to(REWARDS.resolve()):
+        return Path("runs") / "report" / run_dir.name
+    return run_dir / "report"
+
+
 def write_report(run_dir: str | Path, baseline: str | Path | None = None, out: str | Path | None = None) -> dict:
     """Write report.md, metrics.png, reward_curves.png; -> {name: path}."""
-    run_dir = Path(run_dir)
+    run_dir = shipped(run_dir)
     run, records = load_run(run_dir)
     if baseline is not None and not (Path(baseline) / "train_log.csv").is_file():
         raise FileNotFoundError(f"--baseline {baseline}: no train_log.csv there (give a training run directory, "
                                 "e.g. runs/human_complex)")
-    out = Path(out) if out else run_dir
+    out = Path(out) if out else default_out(run_dir)
     out.mkdir(parents=True, exist_ok=True)
     paths = {"report": out / "report.md", "metrics": out / "metrics.png", "reward_curves": out / "reward_curves.png"}
     text = markdown(run_dir, run, records, baseline, out=out)

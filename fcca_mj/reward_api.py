@@ -59,7 +59,7 @@ from RestrictedPython import compile_restricted_exec
 from RestrictedPython.Guards import guarded_iter_unpack_sequence, guarded_unpack_sequence
 from RestrictedPython.transformer import IOPERATOR_TO_STR, RestrictingNodeTransformer
 
-from fcca_mj import REWARDS
+from fcca_mj import REWARDS, shipped
 from fcca_mj.observe import OBS_CLASSES, RewardObs, sample_reward_obs
 from fcca_mj.reward_isolation import MEMORY_LIMIT_BYTES, validate_isolated
 
@@ -1360,8 +1360,8 @@ def compile_reward(source: str, filename: str = "reward.py", *, n_agents: int = 
 
 
 def load_reward(path, *, n_agents: int = 3, time_limit_s: float = 0.05) -> RewardFunction:
-    """A reward from a directory holding reward.py, or from the .py file itself."""
-    p = Path(path)
+    """A reward from a directory holding reward.py, or from the .py file itself (or a shipped name, `human`)."""
+    p = shipped(path)
     file = p / "reward.py" if p.is_dir() else p
     if not file.is_file():
         raise FileNotFoundError(f"no reward file at {file} (expected a directory holding reward.py, or a .py file)")

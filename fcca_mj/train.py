@@ -20,13 +20,13 @@ from typing import Literal
 
 import numpy as np
 import torch
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 from stable_baselines3 import PPO
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList
 from stable_baselines3.common.vec_env import VecNormalize
 from tqdm import tqdm
 
-from fcca_mj import REWARDS
+from fcca_mj import REWARDS, shipped
 from fcca_mj.env import FCCAVecEnv
 from fcca_mj.evaluate import evaluate, policy_actor, write_json_atomic
 from fcca_mj.policy import CTDEPolicy
@@ -106,6 +106,11 @@ class TrainConfig(BaseModel):
     curriculum_window: int = Field(100, gt=0, description="training episodes that judge a curriculum level")
     curriculum_steps: int = Field(500_000, gt=0, description="env steps by which the last level is reached whatever "
                                   "the success (a linear ramp that bounds the gated one from below)")
+
+    @field_validator("reward")
+    @classmethod
+    def _shipped_reward(cls, v: str) -> str:
+        return str(shipped(v))  # a shipped name (rewards/human, human) works from any directory
 
 
 class TrainError(ValueError):
@@ -355,7 +360,7 @@ def copy_policy(src: Path, dest: Path) -> None:
 
 
 def resolve_policy(path: str | Path) -> Path:
-    p = Path(path)
+    p = shipped(path)  # e.g. rewards/progress_safe/policy.zip from outside the checkout
     if p.is_dir():
         p = p / "policy.zip"
     if not p.exists():

@@ -21,15 +21,15 @@ Iteration k (k > 0) designs K candidates from the feedback on the chosen version
 iteration that has one; every candidate is trained and evaluated (in parallel local processes or on
 Ray); the chosen one is the best by `SELECTION_ORDER` (metrics only, never reward magnitude).
 
-Storage (a version is never edited in place):
+Storage (a version is never edited in place; <root> defaults to runs/tune, <runs_root> to runs/train):
 
-    rewards/<run>/run.json                     config, designer, seeds, chosen per iteration, state
+    <root>/<run>/run.json                      config, designer, seeds, chosen per iteration, state
                                                (running | waiting | finished | failed)
-    rewards/<run>/iter_<k>/iteration.json      the iteration's record; written last: iteration complete
-    rewards/<run>/iter_<k>/cand_<j>/           reward.py, eval.json, components.json, result.json,
+    <root>/<run>/iter_<k>/iteration.json       the iteration's record; written last: iteration complete
+    <root>/<run>/iter_<k>/cand_<j>/            reward.py, eval.json, components.json, result.json,
                                                prompt.md, response.md, attempt_<a>/..., attempts.json,
                                                design.json, done; policy.zip (+ vecnormalize.pkl) if chosen
-    runs/<run>/iter_<k>/cand_<j>/              the training run dir (TensorBoard, checkpoints, train_log.csv)
+    <runs_root>/<run>/iter_<k>/cand_<j>/       the training run dir (TensorBoard, checkpoints, train_log.csv)
 
 A candidate is built in `iter_<k>/.cand_<j>.partial/` and renamed to `cand_<j>` (one `os.replace`)
 once its `result.json` and `done` marker are written, so `cand_<j>` exists only complete; every JSON
@@ -61,7 +61,7 @@ from typing import Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, ValidationInfo, field_validator
 
-from fcca_mj import REWARDS, ROOT
+from fcca_mj import shipped
 from fcca_mj.evaluate import policy_actor, write_json_atomic
 from fcca_mj.run_lock import RunLock
 from fcca_mj.train import TrainError, copy_policy, load_policy, make_config, train
@@ -84,7 +84,7 @@ class TuneConfig(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
 
-    run: str = Field(..., description="run name: rewards/<run>/ and runs/<run>/")
+    run: str = Field(..., description="run name: runs/tune/<run>/ and runs/train/<run>/")
     designer: Literal["scripted", "anthropic", "openai", "replay", "manual"] = "scripted"
     model: str | None = Field(None, description="LLM model name (anthropic, openai; default from FCCA_MODEL), or "
                               "manual: a free-text label of the chat LLM the replies come from")
@@ -114,7 +114,7 @@ class TuneConfig(BaseModel):
     eval_episodes: int = Field(20, gt=0)
     backend: Literal["local", "ray"] = "local"
     workers: int | None = Field(None, gt=0, description="parallel candidates (local); default: CPU count")
-    runs_root: str | None = Field(None, description="training run dirs (default $FCCA_RUNS_DIR or <repo>/runs)")
+    runs_root: str | None = Field(None, description="training run dirs (default $FCCA_RUNS_DIR or runs/train)")
     train_overrides: dict = Field(default_factory=dict, description="extra TrainConfig fields (n_envs, ...)")
     warm_train_overrides: dict = Field(
         default_factory=dict, description="TrainConfig fields for the iterations that warm-start from the last "
@@ -153,13 +153,18 @@ def make_tune_config(**kwargs) -> TuneConfig:
         raise TuneError("\n".join(msgs)) from None
 
 
+# run products go under runs/ in the current directory, never into the package or the source tree
+DEFAULT_ROOT = Path("runs") / "tune"
+DEFAULT_RUNS_ROOT = Path("runs") / "train"
+
+
 def rewards_root(root: str | Path | None = None) -> Path:
-    """Where run directories live: `root`, else $FCCA_REWARDS_DIR, else <repo>/rewards."""
-    return Path(root or os.environ.get("FCCA_REWARDS_DIR") or REWARDS)
+    """Where run directories live: `root`, else $FCCA_REWARDS_DIR, else runs/tune."""
+    return Path(root or os.environ.get("FCCA_REWARDS_DIR") or DEFAULT_ROOT)
 
 
 def runs_root(cfg: TuneConfig) -> Path:
-    return Path(cfg.runs_root or os.environ.get("FCCA_RUNS_DIR") or ROOT / "runs")
+    return Path(cfg.runs_root or os.environ.get("FCCA_RUNS_DIR") or DEFAULT_RUNS_ROOT)
 
 
 # --- 2. storage helpers ------------------------------------------------------------------------------------
@@ -686,8 +691,11 @@ def tune(cfg: TuneConfig, root: str | Path | None = None, resume: bool = False, 
     absolute = {"runs_root": str(runs_root(cfg).resolve())}
     for key in ("start_reward", "start_policy", "replay_from", "train_scenario"):
         value = getattr(cfg, key)
-        if value and Path(value).exists():
-            absolute[key] = str(Path(value).resolve())
+        if not value:
+            continue
+        path = Path(value) if key == "train_scenario" else shipped(value)  # rewards/goal_only from anywhere
+        if path.exists():
+            absolute[key] = str(path.resolve())
     cfg = cfg.model_copy(update=absolute)
     train_root = Path(cfg.runs_root) / cfg.run
     if not resume and train_root.exists():  # leftovers of an earlier run of this name must not be reused

@@ -9,6 +9,7 @@ import re
 from pathlib import Path
 from urllib.parse import unquote
 
+from fcca_mj import REWARDS
 from fcca_mj.report import terms_of, write_report
 
 TEMPLATE_LIKE = """\
@@ -100,9 +101,21 @@ def test_report_weights_links_and_figure(tmp_path):
     assert "- iteration 1: reason of iteration 1" in md
     for name in ("metrics", "reward_curves"):
         assert paths[name].read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    # beside the run (the default), the links are short
-    md_here = write_report(run_dir)["report"].read_text()
-    assert "[reward.py](iter_0/cand_0/reward.py)" in md_here and "[response.md](iter_2/cand_1/response.md)" in md_here
+    # under the run (the default), the links are short
+    paths_here = write_report(run_dir)
+    assert paths_here["report"].parent == run_dir / "report"
+    md_here = paths_here["report"].read_text()
+    assert "[reward.py](../iter_0/cand_0/reward.py)" in md_here
+    assert "[response.md](../iter_2/cand_1/response.md)" in md_here
+
+
+def test_report_of_a_shipped_run_goes_under_runs_not_into_the_package(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # no rewards/ here: the name is the shipped run's
+    shipped_files = {p: p.stat().st_mtime_ns for p in (REWARDS / "scripted_demo").rglob("*")}
+    paths = write_report("rewards/scripted_demo")
+    assert paths["report"] == Path("runs") / "report" / "scripted_demo" / "report.md"
+    assert "[reward.py](" in paths["report"].read_text()
+    assert {p: p.stat().st_mtime_ns for p in (REWARDS / "scripted_demo").rglob("*")} == shipped_files
 
 
 def test_terms_are_read_without_running_the_file():

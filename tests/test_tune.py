@@ -92,12 +92,12 @@ def test_cli_tune_and_report(tmp_path, capsys):
     # report: Table I + figures, against a "baseline" training run
     baseline = runs / "demo" / "iter_1" / "cand_0"
     assert cli.main(["report", str(run_dir), "--baseline", str(baseline)]) == 0
-    md = (run_dir / "report.md").read_text()
+    md = (run_dir / "report" / "report.md").read_text()  # the default --out: under the run
     assert "| iteration | phase | scenario | chosen | success |" in md and "baseline `cand_0`" in md
     assert "| iteration | reward | reply | `goal` | `collision` |" in md  # the scripted WEIGHTS side by side
-    assert "[reward.py](iter_1/cand_1/reward.py)" in md and "[response.md](iter_1/cand_1/response.md)" in md
+    assert "[reward.py](../iter_1/cand_1/reward.py)" in md and "[response.md](../iter_1/cand_1/response.md)" in md
     for name in ("metrics.png", "reward_curves.png"):
-        assert (run_dir / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+        assert (run_dir / "report" / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
 def test_kill_mid_iteration_then_resume(tmp_path, monkeypatch):

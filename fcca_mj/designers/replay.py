@@ -17,7 +17,7 @@ from __future__ import annotations
 import re
 from pathlib import Path
 
-from fcca_mj import REWARDS
+from fcca_mj import REWARDS, shipped
 from fcca_mj.designers.base import DesignerError, DesignReply, DesignRequest, ReplayExhausted
 from fcca_mj.designers.codeblock import find_python
 
@@ -49,9 +49,7 @@ class ReplayDesigner:
     is_llm = False
 
     def __init__(self, run: str | Path):
-        path = Path(run)
-        if not path.is_dir() and not path.is_absolute() and (REWARDS / path).is_dir():
-            path = REWARDS / path
+        path = shipped(run)  # a stored run here, or a shipped one (`scripted_demo`)
         if not path.is_dir():
             raise DesignerError(f"replay designer: run directory {run} not found (looked in . and {REWARDS})",
                                 kind="config")

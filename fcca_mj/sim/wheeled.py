@@ -28,13 +28,13 @@ measured as fast as `Batch.step` here).
 
 from __future__ import annotations
 
-from pathlib import Path
 from typing import Sequence
 
 import mujoco
 import numpy as np
 from mujoco import batch as mjbatch
 
+from fcca_mj import MODELS
 from fcca_mj.scenario import Episode, ScenarioConfig
 from fcca_mj.sim.base import Sim
 from fcca_mj.sim.kinematics import (
@@ -47,10 +47,9 @@ from fcca_mj.sim.kinematics import (
 )
 from fcca_mj.sim.obstacles import PatrolDriver
 
-MODELS_DIR = Path(__file__).resolve().parents[2] / "models"
-SCENE_XML = MODELS_DIR / "arena" / "scene.xml"
-MECANUM_XML = MODELS_DIR / "mecanum" / "robot.xml"
-TURTLEBOT_XML = MODELS_DIR / "turtlebot" / "robot.xml"
+SCENE_XML = MODELS / "arena" / "scene.xml"
+MECANUM_XML = MODELS / "mecanum" / "robot.xml"
+TURTLEBOT_XML = MODELS / "turtlebot" / "robot.xml"
 
 PHYSICS_HZ = 240
 YAW_HOLD_GAIN = 5.0  # robots hold heading 0: yaw-rate command = -gain * yaw [1/s] (as the planar tier)
