@@ -1,5 +1,6 @@
 """The trained policy shipped beside its reward reproduces the success rate in its eval.json (issue #3)."""
 
+import hashlib
 import json
 import subprocess
 import sys
@@ -17,6 +18,14 @@ def test_a_trained_policy_is_shipped_with_its_eval():
         report = json.loads((reward / "eval.json").read_text())
         assert report["scenario"] == "complex" and report["tier"] == "planar"
         assert report["seeds"] == [0, 1, 2] and report["episodes"] == 300  # the paper's protocol
+
+
+def test_the_shipped_policy_is_the_one_its_sha256_names():
+    for reward in SHIPPED:
+        digest, name = (reward / "policy.zip.sha256").read_text().split()
+        assert name == "policy.zip"
+        assert hashlib.sha256((reward / "policy.zip").read_bytes()).hexdigest() == digest, \
+            f"{reward}/policy.zip changed: retrain/re-evaluate it and update eval.json and policy.zip.sha256"
 
 
 @pytest.mark.slow
