@@ -49,7 +49,7 @@ def main() -> None:
     ap.add_argument("--set", nargs="*", default=[], metavar="[REWARD:]KEY=VALUE",
                     help="training settings for all rewards, or for one with a REWARD: prefix")
     ap.add_argument("--orca-margin", type=float, default=0.1)
-    ap.add_argument("--out", default="benchmarks/results")
+    ap.add_argument("--out", default="runs/bench_train_quality")
     args = ap.parse_args()
 
     out = Path(args.out)

@@ -323,7 +323,7 @@ def connection_error(name: str, url: str, err: Exception, max_retries: int) -> D
 
 
 def write_attempts(directory: str | Path, attempts: list[Attempt], system: str | None = None) -> Path:
-    """Store one design step under `directory` (e.g. rewards/<run>/iter_<k>/cand_<j>/).
+    """Store one design step under `directory` (e.g. runs/tune/<run>/iter_<k>/cand_<j>/).
 
     Writes attempt_<a>/{prompt.md, response.md (if a reply came), error.txt (if it failed)},
     `prompt.md` / `response.md` of the last attempt that got a reply, `system.md`, and
