@@ -28,21 +28,20 @@ from __future__ import annotations
 import json
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from types import SimpleNamespace
-from typing import Callable, Sequence
+from typing import Callable, Iterable, Sequence
 
 import numpy as np
 
 from fcca_mj import formation as fm
-from fcca_mj.observe import (K_OBSTACLES, NEAR_SCALE, OBSTACLE_FEATURES, POS_SCALE, AgentObs, FormationObs, ObstacleObs,
-                             agent_feature_size, nearest_obstacles, policy_inputs)
+from fcca_mj.observe import (ACTOR_INPUTS, K_OBSTACLES, NEAR_SCALE, OBSTACLE_FEATURES, POS_SCALE, agent_feature_size,
+                             local_view, policy_inputs, surface_gaps)
 
 ACTOR_SCHEMA = "fcca-mj/actor/v1"
 METADATA_KEY = "fcca_mj"  # ONNX metadata_props key holding the ObsParams JSON
-INPUT_NAMES = ("agent", "obstacles", "obstacle_mask")
+INPUT_NAMES = ACTOR_INPUTS
 OUTPUT_NAME = "action"
-YAW_HOLD_GAIN = 5.0  # as both simulation tiers: yaw-rate command = -gain * yaw [1/s]
-MAX_YAW_RATE_CMD = 2.0  # [rad/s]
+YAW_HOLD_GAIN = 5.0  # robots hold heading 0: yaw-rate command = -gain * yaw [1/s]; both tiers use it
+MAX_YAW_RATE_CMD = 2.0  # cap of the yaw-hold command [rad/s] (the planar tier limits the yaw torque instead)
 
 
 @dataclass
@@ -105,28 +104,12 @@ def build_inputs(robot_pos: np.ndarray, robot_vel: np.ndarray, goals: np.ndarray
     arrays `FCCATask.policy_obs()` gives for the same state (tests/test_export.py checks it).
     """
     pos = np.asarray(robot_pos, dtype=float)
-    vel = np.asarray(robot_vel, dtype=float)
-    goals = np.asarray(goals, dtype=float)
-    e, n, _ = pos.shape
+    e = pos.shape[0]
     opos = np.asarray(obstacle_pos, dtype=float).reshape(e, -1, 2)
-    ovel = np.asarray(obstacle_vel, dtype=float).reshape(e, -1, 2)
-    goal_rel = goals - pos
-    dist = np.linalg.norm(goal_rel, axis=-1)
-    f = fm.formation_error(pos, fm.desired_laplacian(goals))  # the goal shape in the robots' order, as the task
-    others = ~np.eye(n, dtype=bool)
-    teammates = (pos[:, None] - pos[:, :, None])[:, others].reshape(e, n, n - 1, 2)
-    desired = (goals[:, None] - goals[:, :, None])[:, others].reshape(e, n, n - 1, 2)
-    rel = opos[:, None] - pos[:, :, None]
-    gap = np.linalg.norm(rel, axis=-1) - params.robot_radius - params.obstacle_radius
-    o_pos, o_vel, o_dist, o_mask = nearest_obstacles(rel, gap, ovel, params.k_obstacles)
-    obs = SimpleNamespace(
-        agent=AgentObs(goal=goal_rel, goal_distance=dist, speed=np.linalg.norm(vel, axis=-1),
-                       heading=np.arctan2(vel[..., 1], vel[..., 0]), velocity=vel),
-        formation=FormationObs(error=np.broadcast_to(f[:, None], (e, n)).copy(), teammates=teammates,
-                               desired=desired),
-        obstacles=ObstacleObs(position=o_pos, velocity=o_vel, distance=o_dist, mask=o_mask),
-    )
-    return policy_inputs(obs, params.max_speed)
+    gap = surface_gaps(pos, opos, params.robot_radius, params.obstacle_radius)
+    view = local_view(pos, np.asarray(robot_vel, dtype=float), np.asarray(goals, dtype=float), opos,
+                      np.asarray(obstacle_vel, dtype=float).reshape(e, -1, 2), gap)
+    return policy_inputs(view, params.max_speed)
 
 
 def clean_commands(actions: np.ndarray, max_speed: float, speed_limit: float | None = None) -> np.ndarray:

@@ -39,25 +39,23 @@ def policy_actor(model, deterministic: bool = True) -> Actor:
     `predict` clips it), so a policy trained with one obstacle count can be evaluated with another: only
     the critic's global state depends on it.
     """
-    import torch
     from gymnasium.spaces import MultiDiscrete
 
     from fcca_mj.actions import discrete_command
-    from fcca_mj.policy import DeterministicActor
+    from fcca_mj.policy import TorchActor
 
-    actor = DeterministicActor(model.policy) if deterministic else None
+    actor = TorchActor(model.policy) if deterministic else None
     discrete = isinstance(model.action_space, MultiDiscrete)
 
     def act(task: FCCATask) -> np.ndarray:
         obs = {k: v.reshape(-1, *v.shape[2:]) for k, v in task.policy_obs().items()}
-        with torch.no_grad():
-            if actor is not None:
-                actions = actor(*(torch.as_tensor(obs[k]) for k in ("agent", "obstacles", "obstacle_mask"))).numpy()
-            else:
-                actions, _ = model.predict(obs, deterministic=False)
-                if discrete:
-                    actions = discrete_command(actions.reshape(task.n_envs, task.n, 2),
-                                               task.last_obs.agent.goal_distance, model.policy.stop_radius)
+        if actor is not None:
+            actions = actor(obs)
+        else:
+            actions, _ = model.predict(obs, deterministic=False)
+            if discrete:
+                actions = discrete_command(actions.reshape(task.n_envs, task.n, 2),
+                                           task.last_obs.agent.goal_distance, model.policy.stop_radius)
         return actions.reshape(task.n_envs, task.n, 2)
 
     return act

@@ -73,22 +73,6 @@ def rollout_observations(cfg, act, n_decisions: int = 60, n_envs: int = 2, seed:
     return {k: np.concatenate(v) for k, v in rows.items()}
 
 
-def _torch_actor(policy_path):
-    import torch
-
-    from fcca_mj.policy import DeterministicActor
-    from fcca_mj.train import load_policy
-
-    model = load_policy(policy_path)
-    net = DeterministicActor(model.policy).eval()
-
-    def act(inputs):
-        with torch.no_grad():
-            return net(*(torch.as_tensor(inputs[k]) for k in INPUT_NAMES)).numpy()
-
-    return model, net, act
-
-
 def _latency_us(fn, runs: int) -> dict:
     for _ in range(min(20, runs)):
         fn()
@@ -117,7 +101,12 @@ def export_onnx(policy: str | Path, out: str | Path, *, scenario: str | None = N
     out.parent.mkdir(parents=True, exist_ok=True)
     scen_name = scenario or policy_scenario(policy) or "complex"
     cfg = load_scenario(scen_name)
-    model, net, torch_act = _torch_actor(policy)
+    from fcca_mj.policy import TorchActor
+    from fcca_mj.train import load_policy
+
+    model = load_policy(policy)
+    torch_act = TorchActor(model.policy)
+    net = torch_act.net
     a_dim = model.observation_space["agent"].shape[0]
     if a_dim != agent_feature_size(cfg.n_robots):
         raise ExportError(f"the policy's agent input has {a_dim} features, scenario {scen_name!r} with "

@@ -37,3 +37,19 @@ def formation_error(pos: np.ndarray, desired_laplacian: np.ndarray) -> np.ndarra
 def desired_laplacian(offsets: np.ndarray) -> np.ndarray:
     """L_hat of the target shape given by its vertices (N, 2)."""
     return normalized_laplacian(np.asarray(offsets, dtype=float))
+
+
+def assign_goals(starts: np.ndarray, goals: np.ndarray) -> np.ndarray:
+    """Reorder goals (N, 2) so that the robots' straight paths from starts (N, 2) do not cross.
+
+    Both point sets are sorted along the normal of the travel direction and matched in that
+    order (robot i gets the i-th goal from the same side). Episodes are drawn this way
+    (`scenario.sample_episode`) and the robot runner assigns its goals the same way: a policy
+    trained on non-crossing assignments has never learned to untangle crossing ones.
+    """
+    starts, goals = np.asarray(starts, dtype=float), np.asarray(goals, dtype=float)
+    travel = goals.mean(axis=0) - starts.mean(axis=0)
+    normal = np.array([-travel[1], travel[0]])
+    out = np.empty_like(goals)
+    out[np.argsort(starts @ normal)] = goals[np.argsort(goals @ normal)]
+    return out

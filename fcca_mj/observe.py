@@ -16,7 +16,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from fcca_mj import formation as fm
+
 K_OBSTACLES = 5  # nearest obstacles each agent observes
+ACTOR_INPUTS = ("agent", "obstacles", "obstacle_mask")  # the actor's inputs, in the exported network's order
 
 
 @dataclass
@@ -171,8 +174,56 @@ def nearest_obstacles(rel: np.ndarray, gap: np.ndarray, vel: np.ndarray, k: int 
     return pos, v, dist, mask
 
 
-def policy_inputs(obs: RewardObs, max_speed: float) -> dict[str, np.ndarray]:
-    """Normalized network inputs from a batched RewardObs with leading axes (E, N).
+def surface_gaps(pos: np.ndarray, opos: np.ndarray, robot_radius: float, obstacle_radius) -> np.ndarray:
+    """Gaps (E, N, M) between robot footprints (E, N, 2) and obstacle footprints (E, M, 2) [m].
+
+    obstacle_radius: a scalar or (E, M) radii.
+    """
+    r_obs = np.asarray(obstacle_radius, dtype=float)
+    r_obs = r_obs[:, None, :] if r_obs.ndim == 2 else r_obs
+    return np.linalg.norm(pos[:, :, None] - opos[:, None], axis=-1) - robot_radius - r_obs
+
+
+@dataclass
+class LocalView:
+    """What one robot perceives of the world: the groups `policy_inputs` reads."""
+
+    agent: AgentObs
+    formation: FormationObs
+    obstacles: ObstacleObs
+
+
+def local_view(pos: np.ndarray, vel: np.ndarray, goals: np.ndarray, opos: np.ndarray, ovel: np.ndarray,
+               gap: np.ndarray, desired_laplacian: np.ndarray | None = None,
+               desired_rel: np.ndarray | None = None) -> LocalView:
+    """The local observation from world-frame state, batched over envs: training and the robots both use it.
+
+    pos, vel, goals (E, N, 2); opos, ovel (E, M, 2); gap (E, N, M) from `surface_gaps`.
+    desired_laplacian (E, N, N) and desired_rel (E, N, N-1, 2) are functions of the goals alone;
+    pass them when cached per episode (the task does), else they are computed here.
+    """
+    e, n, _ = pos.shape
+    goal_rel = goals - pos
+    others = ~np.eye(n, dtype=bool)  # (i, j) pairs with j != i, row by row
+    if desired_laplacian is None:
+        desired_laplacian = fm.desired_laplacian(goals)  # the goal shape in the robots' assigned order
+    if desired_rel is None:
+        desired_rel = (goals[:, None] - goals[:, :, None])[:, others].reshape(e, n, n - 1, 2)
+    f = fm.formation_error(pos, desired_laplacian)
+    teammates = (pos[:, None] - pos[:, :, None])[:, others].reshape(e, n, n - 1, 2)
+    o_pos, o_vel, o_dist, o_mask = nearest_obstacles(opos[:, None] - pos[:, :, None], gap, ovel, K_OBSTACLES)
+    return LocalView(
+        agent=AgentObs(goal=goal_rel, goal_distance=np.linalg.norm(goal_rel, axis=-1),
+                       speed=np.linalg.norm(vel, axis=-1), heading=np.arctan2(vel[..., 1], vel[..., 0]),
+                       velocity=vel),
+        formation=FormationObs(error=np.broadcast_to(f[:, None], (e, n)).copy(), teammates=teammates,
+                               desired=desired_rel),
+        obstacles=ObstacleObs(position=o_pos, velocity=o_vel, distance=o_dist, mask=o_mask),
+    )
+
+
+def policy_inputs(obs: RewardObs | LocalView, max_speed: float) -> dict[str, np.ndarray]:
+    """Normalized network inputs from a batched RewardObs (or LocalView) with leading axes (E, N).
 
     Returns `agent` (E, N, agent_feature_size), `obstacles` (E, N, K, 5) and
     `obstacle_mask` (E, N, K): the actor's local view.

@@ -20,6 +20,7 @@ avoidance no advantage signal. The actor is unchanged and stays decentralized.
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 from gymnasium import spaces
 from stable_baselines3.common.policies import ActorCriticPolicy
@@ -27,7 +28,7 @@ from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from torch import nn
 
 from fcca_mj.actions import HEADING_ANGLES, HEADINGS, SPEED_FRACTIONS
-from fcca_mj.observe import AGENT_GOAL, AGENT_VELOCITY, GOAL_DISTANCE_FEATURE, NEAR_SCALE, OBSTACLE_VELOCITY
+from fcca_mj.observe import ACTOR_INPUTS, AGENT_GOAL, AGENT_VELOCITY, GOAL_DISTANCE_FEATURE, NEAR_SCALE, OBSTACLE_VELOCITY
 
 ENCODERS = ("lstm", "deepset", "mlp")
 CRITIC_INPUTS = ("global", "global+local")
@@ -205,3 +206,18 @@ class DeterministicActor(nn.Module):
         speed = self.speeds[out[:, HEADINGS:].argmax(dim=-1)]
         moving = agent[:, GOAL_DISTANCE_FEATURE] * NEAR_SCALE >= self.stop_radius
         return torch.stack([torch.cos(angle), torch.sin(angle)], dim=-1) * (speed * moving).unsqueeze(-1)
+
+
+class TorchActor:
+    """`DeterministicActor` as a numpy function: actor inputs {name: (B, ...)} -> actions (B, 2).
+
+    The one torch inference path of evaluation, sim-to-sim and export (the ONNX actor,
+    `deploy.OnnxActor`, has the same call signature).
+    """
+
+    def __init__(self, policy: CTDEPolicy):
+        self.net = DeterministicActor(policy).eval()
+
+    def __call__(self, inputs: dict) -> np.ndarray:
+        with torch.no_grad():
+            return self.net(*(torch.as_tensor(inputs[k]) for k in ACTOR_INPUTS)).numpy()

@@ -33,7 +33,7 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from fcca_mj.deploy import INPUT_NAMES, ObsParams, VelocityEstimator, build_inputs, flat_act
+from fcca_mj.deploy import ObsParams, VelocityEstimator, build_inputs, flat_act
 from fcca_mj.evaluate import episode_seed, run_episodes
 from fcca_mj.metrics import EpisodeMetrics, eval_report, git_revision
 from fcca_mj.scenario import ScenarioConfig, make_scenario
@@ -132,18 +132,10 @@ def load_actor(path: str | Path) -> tuple[ActFn, str, ObsParams | None]:
 
         actor = OnnxActor(p)
         return actor, f"onnx:{p.name}", actor.params
-    import torch
-
-    from fcca_mj.policy import DeterministicActor
+    from fcca_mj.policy import TorchActor
     from fcca_mj.train import load_policy
 
-    net = DeterministicActor(load_policy(p).policy).eval()
-
-    def act(inputs: dict) -> np.ndarray:
-        with torch.no_grad():
-            return net(*(torch.as_tensor(inputs[k]) for k in INPUT_NAMES)).numpy()
-
-    return act, f"ppo:{p.parent.name if p.suffix == '.zip' else p.name}", None
+    return TorchActor(load_policy(p).policy), f"ppo:{p.parent.name if p.suffix == '.zip' else p.name}", None
 
 
 def policy_scenario(path: str | Path) -> str | None:

@@ -24,8 +24,8 @@ import numpy as np
 
 from fcca_mj import formation as fm
 from fcca_mj.metrics import EpisodeMetrics
-from fcca_mj.observe import (K_OBSTACLES, AgentObs, EventObs, FormationObs, ObstacleObs, PreviousObs, RewardObs,
-                             global_state, nearest_obstacles, policy_inputs)
+from fcca_mj.observe import (EventObs, PreviousObs, RewardObs, global_state, local_view, policy_inputs,
+                             surface_gaps)
 from fcca_mj.scenario import Episode, ScenarioConfig, with_active_obstacles, with_start_fraction
 from fcca_mj.sim import make_sim
 
@@ -313,23 +313,13 @@ class FCCATask:
             rgap = np.linalg.norm(pos[:, :, None] - pos[:, None], axis=-1) - 2 * cfg.robot_radius
             rgap[:, np.arange(n), np.arange(n)] = np.inf
         e = self.n_envs
-        goal_rel = self.goals - pos
-        dist = np.linalg.norm(goal_rel, axis=-1)
-        speed = np.linalg.norm(vel, axis=-1)
-        f = fm.formation_error(pos, self._desired_lap)
-        teammates = (pos[:, None] - pos[:, :, None])[:, self._others].reshape(e, n, n - 1, 2)
-        desired = self._desired_rel.view()  # the observation freezes its view, not the cache
-        rel = opos[:, None] - pos[:, :, None]
-        o_pos, o_vel, o_dist, o_mask = nearest_obstacles(rel, ogap, ovel, K_OBSTACLES)
-        reached = dist < cfg.goal_tolerance
+        # the desired offsets are cached per episode; the observation freezes its view, not the cache
+        view = local_view(pos, vel, self.goals, opos, ovel, ogap, self._desired_lap, self._desired_rel.view())
+        reached = view.agent.goal_distance < cfg.goal_tolerance
         all_reached = np.broadcast_to(reached.all(-1, keepdims=True), (e, n))
         ones = np.ones((e, n), dtype=bool)
         return _freeze(RewardObs(
-            agent=AgentObs(goal=goal_rel, goal_distance=dist, speed=speed,
-                           heading=np.arctan2(vel[..., 1], vel[..., 0]), velocity=vel),
-            formation=FormationObs(error=np.broadcast_to(f[:, None], (e, n)).copy(), teammates=teammates,
-                                   desired=desired),
-            obstacles=ObstacleObs(position=o_pos, velocity=o_vel, distance=o_dist, mask=o_mask),
+            agent=view.agent, formation=view.formation, obstacles=view.obstacles,
             events=EventObs(collision=collision, team_collided=self._collided[:, None] & ones, reached=reached,
                             all_reached=all_reached.copy(), hazard=hazard,
                             min_obstacle_distance=ogap.min(-1) if self.m else np.full((e, n), np.inf),

@@ -23,12 +23,12 @@ from mujoco import batch as mjbatch
 
 from fcca_mj import MODELS
 from fcca_mj.scenario import Episode, ScenarioConfig
+from fcca_mj.deploy import YAW_HOLD_GAIN
 from fcca_mj.sim.base import Sim
 from fcca_mj.sim.obstacles import PatrolDriver
 
 PHYSICS_DT = 0.02  # [s]
 TIME_CONSTANT = 0.05  # velocity-tracking time constant of the actuators [s]
-YAW_HOLD_GAIN = 5.0  # robots hold heading 0: yaw rate command = -gain * yaw [1/s]
 ROBOT_HALF_SIZE = 0.125  # chassis half edge: footprint diagonal 0.35 m
 OBSTACLE_RADIUS = 0.175  # physical radius [m]
 HEIGHT = 0.1

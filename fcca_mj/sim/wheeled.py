@@ -10,7 +10,7 @@ positions on the scenario radii).
 Per decision (`cfg.dt`, 24 physics steps at 240 Hz), in numpy, once:
 
 1. the robots' world-velocity command is rotated into each chassis frame by the
-   chassis yaw, a yaw-hold term (yaw rate = -YAW_HOLD_GAIN * yaw) is added, and
+   chassis yaw, a yaw-hold term (`deploy.body_twist`, as on the robots) is added, and
    Mecanum inverse kinematics turns (vx, vy, wz) into four wheel-speed targets;
 2. obstacles get (v, omega) from `PatrolDriver` and differential-drive inverse
    kinematics turns it into two wheel-speed targets;
@@ -35,6 +35,7 @@ import mujoco
 import numpy as np
 from mujoco import batch as mjbatch
 
+from fcca_mj.deploy import body_twist
 from fcca_mj.scenario import Episode, ScenarioConfig
 from fcca_mj.sim.base import Sim
 from fcca_mj.sim.kinematics import (
@@ -53,8 +54,6 @@ MECANUM_XML = MODELS_DIR / "mecanum" / "robot.xml"
 TURTLEBOT_XML = MODELS_DIR / "turtlebot" / "robot.xml"
 
 PHYSICS_HZ = 240
-YAW_HOLD_GAIN = 5.0  # robots hold heading 0: yaw-rate command = -gain * yaw [1/s] (as the planar tier)
-MAX_YAW_RATE_CMD = 2.0  # cap of the yaw-hold command [rad/s]
 SETTLE_TIME = 1.0  # [s] of physics at build time to find the resting height of each body
 # blow-up detection: anything beyond these is not physical for these robots
 MAX_QVEL = 500.0  # [m/s or rad/s]; wheels run at most 60 rad/s
@@ -225,12 +224,8 @@ class WheeledSim(Sim):
     def step(self, robot_cmd: np.ndarray) -> None:
         """One decision; robot_cmd is the (n_envs, N, 2) desired world velocity [m/s]."""
         cmd = np.asarray(robot_cmd, dtype=float).reshape(self.n_envs, self.n_robots, 2)
-        yaw = self.robot_yaw()
-        c, s = np.cos(yaw), np.sin(yaw)
-        vx = c * cmd[..., 0] + s * cmd[..., 1]
-        vy = -s * cmd[..., 0] + c * cmd[..., 1]
-        wz = np.clip(-YAW_HOLD_GAIN * yaw, -MAX_YAW_RATE_CMD, MAX_YAW_RATE_CMD)
-        self._drive(vx, vy, wz)
+        twist = body_twist(cmd, self.robot_yaw())  # the robots' own transform and heading hold
+        self._drive(twist[..., 0], twist[..., 1], twist[..., 2])
 
     def step_body(self, body_cmd: np.ndarray) -> None:
         """One decision with the robots' BODY-frame command (n_envs, N, 3) = (vx, vy [m/s], wz [rad/s]).
