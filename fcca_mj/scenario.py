@@ -15,6 +15,8 @@ from typing import Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
+from fcca_mj.formation import assign_goals
+
 
 MAX_EPISODE_STEPS = 100_000  # decisions per episode (time_limit / dt)
 
@@ -42,12 +44,19 @@ class ScenarioConfig(BaseModel):
     goal_anchors: tuple[tuple[float, float], ...] = ((5.0, 6.0), (4.0, 6.0), (3.0, 6.0), (2.0, 6.0))
     goal_offset: float = Field(0.5, ge=0, description="uniform [0, offset) added to the goal anchor [m]")
     formation_edge: float = Field(2.0, gt=0, description="edge of the goal triangle [m]")
+    goal_assignment: Literal["non_crossing", "index"] = Field(
+        "non_crossing", description="non_crossing: goals matched so the straight paths do not cross; "
+                                    "index: robot i gets vertex i of the triangle, whatever the paths")
     goal_tolerance: float = Field(0.3, gt=0, description="a robot has arrived within this distance [m]")
     hazard_distance: float = Field(0.2, gt=0, description="surface gap that counts as a hazard [m]")
     # obstacles
     n_obstacles: int = Field(7, ge=0)
     moving_fraction: float = Field(0.7, ge=0, le=1)
-    obstacle_radius: float = Field(0.3, gt=0)
+    obstacle_radius: float = Field(0.3, gt=0, description="obstacle footprint [m]; what the robots' "
+                                                          "observations assume")
+    obstacle_radius_range: tuple[float, float] | None = Field(
+        None, description="(low, high): each obstacle's true footprint is drawn uniformly in it per episode "
+                          "(collisions and hazards are judged on it); None: obstacle_radius")
     obstacle_max_speed: float = Field(1.25, gt=0, description="moving obstacles draw a speed in [min, max]")
     obstacle_min_speed: float = Field(0.5, gt=0)
     obstacle_region: tuple[float, float, float, float] | None = Field(
@@ -55,6 +64,11 @@ class ScenarioConfig(BaseModel):
     )
     obstacle_clearance: float = Field(0.6, ge=0, description="extra gap to starts, goals and each other [m]")
     obstacle_orca: bool = Field(False, description="moving obstacles avoid each other with ORCA (pyrvo)")
+    obstacle_motion: Literal["patrol", "stop"] = Field(
+        "patrol", description="patrol: moving obstacles shuttle between start and end; stop: they drive to "
+                              "the end once and stay there")
+    instant_velocity: bool = Field(False, description="planar tier: each robot's velocity jumps to its command "
+                                                      "at every decision (no acceleration limit)")
 
     @model_validator(mode="after")
     def _check(self) -> "ScenarioConfig":
@@ -67,6 +81,9 @@ class ScenarioConfig(BaseModel):
         if not 1 <= steps <= MAX_EPISODE_STEPS:
             raise ValueError(f"time_limit / dt must give 1 to {MAX_EPISODE_STEPS} decisions per episode, "
                              f"got {steps:.3g}")
+        if self.obstacle_radius_range is not None and not 0 < self.obstacle_radius_range[0] <= self.obstacle_radius_range[1]:
+            raise ValueError(f"obstacle_radius_range must be (low, high) with 0 < low <= high, got "
+                             f"{self.obstacle_radius_range}")
         if self.obstacle_min_speed > self.obstacle_max_speed:
             raise ValueError("obstacle_min_speed must be <= obstacle_max_speed")
         if not self.goal_anchors:
@@ -115,6 +132,7 @@ class Episode:
     obstacle_start: np.ndarray  # (M, 2)
     obstacle_end: np.ndarray  # (M, 2) equal to start for static obstacles
     obstacle_speed: np.ndarray  # (M,) cruise speed, 0 for static obstacles
+    obstacle_radius: np.ndarray | None = None  # (M,) true footprints [m]; None: the scenario's obstacle_radius
 
     @property
     def obstacle_moving(self) -> np.ndarray:
@@ -128,7 +146,9 @@ def sample_episode(cfg: ScenarioConfig, seed: int) -> Episode:
     starts = np.asarray(cfg.start_anchor) + np.stack([np.zeros(n), cfg.start_spacing * np.arange(n)], axis=1)
     anchor = np.asarray(cfg.goal_anchors[rng.integers(len(cfg.goal_anchors))], dtype=float)
     anchor = anchor + rng.uniform(0.0, cfg.goal_offset, size=2) if cfg.goal_offset > 0 else anchor
-    goals = _assign_without_crossing(starts, anchor + cfg.desired_offsets())
+    goals = anchor + cfg.desired_offsets()
+    if cfg.goal_assignment == "non_crossing":
+        goals = assign_goals(starts, goals)
 
     m, h = cfg.n_obstacles, cfg.arena_half
     region = cfg.obstacle_region or (-h + 1.0, h - 1.0, -h + 1.0, h - 1.0)
@@ -161,6 +181,10 @@ def sample_episode(cfg: ScenarioConfig, seed: int) -> Episode:
         ends.append(draw_free(False) if i < n_moving else placed[i])
     speed = np.zeros(m)
     speed[:n_moving] = rng.uniform(cfg.obstacle_min_speed, cfg.obstacle_max_speed, size=n_moving)
+    radius = None
+    if cfg.obstacle_radius_range is not None:
+        # a stream of its own: the rest of the episode is the same as without the range (paired comparisons)
+        radius = np.random.default_rng([seed, 3]).uniform(*cfg.obstacle_radius_range, size=m)
     return Episode(
         seed=seed,
         starts=starts,
@@ -168,6 +192,7 @@ def sample_episode(cfg: ScenarioConfig, seed: int) -> Episode:
         obstacle_start=np.asarray(placed, dtype=float).reshape(m, 2),
         obstacle_end=np.asarray(ends, dtype=float).reshape(m, 2),
         obstacle_speed=speed,
+        obstacle_radius=radius,
     )
 
 
@@ -204,19 +229,6 @@ def with_start_fraction(ep: Episode, fraction: float) -> Episode:
     if fraction >= 1.0:
         return ep
     return replace(ep, starts=ep.goals + max(fraction, 0.0) * (ep.starts - ep.goals))
-
-
-def _assign_without_crossing(starts: np.ndarray, goals: np.ndarray) -> np.ndarray:
-    """Reorder goals so that the robots' straight paths do not cross.
-
-    Both point sets are sorted along the normal of the travel direction and
-    matched in that order (robot i gets the i-th goal from the same side).
-    """
-    travel = goals.mean(axis=0) - starts.mean(axis=0)
-    normal = np.array([-travel[1], travel[0]])
-    out = np.empty_like(goals)
-    out[np.argsort(starts @ normal)] = goals[np.argsort(goals @ normal)]
-    return out
 
 
 # Built-in scenarios. `complex` caps obstacle speed at the paper's 1.25 m/s;

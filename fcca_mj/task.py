@@ -102,8 +102,13 @@ def _freeze(obs: RewardObs) -> RewardObs:
 class FCCATask:
     def __init__(self, cfg: ScenarioConfig, tier: str = "planar", n_envs: int = 1, reward_fn: RewardFn | None = None,
                  seed: int | None = None, team_reward: float = 1.0, end_on_collision: bool = True,
-                 episode_seeds: Sequence[int] | None = None, end_on_success: bool = True):
-        """team_reward: weight of the team mean in each agent's reward (1: fully shared, 0: individual)."""
+                 episode_seeds: Sequence[int] | None = None, end_on_success: bool = True, arrival_stop: bool = False):
+        """team_reward: weight of the team mean in each agent's reward (1: fully shared, 0: individual).
+
+        arrival_stop: a robot that has come within the goal tolerance is commanded zero velocity for the
+        rest of the episode, whatever the policy says (as many real robot stacks do); it brakes within
+        the tier's acceleration limit, so a fast arrival can come to rest outside the tolerance.
+        """
         if not 0.0 <= team_reward <= 1.0:
             raise ValueError(f"team_reward must be in [0, 1], got {team_reward}")
         self.cfg = cfg
@@ -116,6 +121,7 @@ class FCCATask:
         self.team_reward = team_reward
         self.end_on_collision = end_on_collision
         self.end_on_success = end_on_success  # False: the team reaches its goals and stays (training only)
+        self.arrival_stop = arrival_stop
         # a training curriculum (`fcca_mj.train.Curriculum`) eases new episodes below its last level:
         # "obstacles" parks all but `level` obstacles, "distance" starts the team level / levels of the way
         self.curriculum = "none"
@@ -140,6 +146,8 @@ class FCCATask:
         self._obs_coll = np.zeros(e, dtype=bool)
         self._out = np.zeros(e, dtype=bool)
         self._others = ~np.eye(n, dtype=bool)  # (i, j) pairs with j != i, row by row
+        self.obstacle_radius = np.full((e, m), cfg.obstacle_radius)  # per episode (a scenario may draw them)
+        self._stopped = np.zeros((e, n), dtype=bool)  # arrival_stop: robots held at rest
         self._desired_rel = np.zeros((e, n, n - 1, 2))  # teammates' goal offsets: fixed for an episode
         self.last_obs: RewardObs | None = None
 
@@ -161,6 +169,7 @@ class FCCATask:
         for i, ep in zip(ids, eps):
             self.episodes[i] = ep
             self.goals[i] = ep.goals
+            self.obstacle_radius[i] = self.cfg.obstacle_radius if ep.obstacle_radius is None else ep.obstacle_radius
             self._desired_lap[i] = fm.desired_laplacian(ep.goals)
             self._desired_rel[i] = (ep.goals[None] - ep.goals[:, None])[self._others].reshape(self.n, self.n - 1, 2)
         idx = np.asarray(ids)
@@ -176,6 +185,7 @@ class FCCATask:
         self._obs_coll[idx] = False
         self._out[idx] = False
         self._arrived_at[idx] = -1
+        self._stopped[idx] = False
         for v in self._acc.values():
             v[idx] = 0.0
         self.last_obs = self._observe(np.zeros((self.n_envs, self.n), dtype=bool), self._in_hazard.any(-1))
@@ -209,6 +219,8 @@ class FCCATask:
         Envs that end are NOT reset here; the caller reads `episode_metrics(i)` and then resets them.
         """
         cmd, invalid = self.clean_actions(actions)
+        if self.arrival_stop:
+            cmd[self._stopped] = 0.0
         self.sim.step(cmd)
         self.step_count += 1
         cfg = self.cfg
@@ -216,7 +228,7 @@ class FCCATask:
         opos = self.sim.obstacle_pos()
 
         # events, judged from positions on the scenario radii
-        ogap = np.linalg.norm(pos[:, :, None] - opos[:, None], axis=-1) - cfg.robot_radius - cfg.obstacle_radius
+        ogap = surface_gaps(pos, opos, cfg.robot_radius, self.obstacle_radius)
         rgap = np.linalg.norm(pos[:, :, None] - pos[:, None], axis=-1) - 2 * cfg.robot_radius
         rgap[:, np.arange(self.n), np.arange(self.n)] = np.inf
         hit_obstacle = (ogap < 0).any(-1) if self.m else np.zeros((self.n_envs, self.n), dtype=bool)
@@ -234,6 +246,8 @@ class FCCATask:
         self._collided |= collision.any(-1)
 
         obs = self._observe(collision, hazard, pos=pos, vel=vel, opos=opos, ogap=ogap, rgap=rgap)
+        if self.arrival_stop:
+            self._stopped |= obs.events.reached
         all_reached = obs.events.all_reached[:, 0] & ~self._collided
         f = obs.formation.error[:, 0]
         accel = np.linalg.norm(vel - self._prev_vel, axis=-1).mean(-1) / cfg.dt
@@ -308,7 +322,7 @@ class FCCATask:
         opos = self.sim.obstacle_pos() if opos is None else opos
         ovel = self.sim.obstacle_vel()
         if ogap is None:
-            ogap = np.linalg.norm(pos[:, :, None] - opos[:, None], axis=-1) - cfg.robot_radius - cfg.obstacle_radius
+            ogap = surface_gaps(pos, opos, cfg.robot_radius, self.obstacle_radius)
         if rgap is None:
             rgap = np.linalg.norm(pos[:, :, None] - pos[:, None], axis=-1) - 2 * cfg.robot_radius
             rgap[:, np.arange(n), np.arange(n)] = np.inf

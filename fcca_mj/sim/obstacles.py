@@ -1,7 +1,8 @@
 """Obstacle drivers: unicycle (differential-drive) commands for every obstacle.
 
 Moving obstacles patrol between their start and end point at their cruise
-speed and never yield to the robots; static ones stay put. The driver returns
+speed (or, with `stop_at_end`, drive to the end once and stay there) and never
+yield to the robots; static ones stay put. The driver returns
 (forward speed, yaw rate) per obstacle; each tier turns that into motion (the
 planar tier into joint velocities, the wheeled tier into wheel speeds), so both
 tiers see the same obstacle behaviour.
@@ -29,8 +30,10 @@ class PatrolDriver:
     """
 
     def __init__(self, n_envs: int, n_obstacles: int, orca: bool = False, radius: float = 0.3,
-                 time_horizon: float = 2.0, dt: float = 0.1):
+                 time_horizon: float = 2.0, dt: float = 0.1, stop_at_end: bool = False):
         m = n_obstacles
+        self.stop_at_end = stop_at_end
+        self.parked = np.zeros((n_envs, m), dtype=bool)  # stop_at_end: reached the end, stays put
         self.start = np.zeros((n_envs, m, 2))
         self.end = np.zeros((n_envs, m, 2))
         self.speed = np.zeros((n_envs, m))
@@ -55,6 +58,7 @@ class PatrolDriver:
             self.end[i] = ep.obstacle_end
             self.speed[i] = ep.obstacle_speed
             self.to_end[i] = True
+            self.parked[i] = False
 
     def initial_yaw(self, env_id: int) -> np.ndarray:
         d = self.end[env_id] - self.start[env_id]
@@ -64,7 +68,9 @@ class PatrolDriver:
         """Unicycle commands (v, omega), each (n_envs, M), for positions (n_envs, M, 2) and yaw (n_envs, M)."""
         target = np.where(self.to_end[..., None], self.end, self.start)
         arrived = np.linalg.norm(target - pos, axis=-1) < ARRIVE_RADIUS
-        self.to_end ^= arrived & (self.speed > 0)
+        if self.stop_at_end:
+            self.parked |= arrived & self.to_end & (self.speed > 0)
+        self.to_end ^= arrived & (self.speed > 0) & ~self.parked
         target = np.where(self.to_end[..., None], self.end, self.start)
         delta = target - pos
         err = np.angle(np.exp(1j * (np.arctan2(delta[..., 1], delta[..., 0]) - yaw)))
@@ -78,7 +84,7 @@ class PatrolDriver:
             speed = self.speed
         omega = np.clip(TURN_GAIN * err, -MAX_YAW_RATE, MAX_YAW_RATE)
         v = speed * np.clip(np.cos(err), 0.0, 1.0)
-        moving = self.speed > 0
+        moving = (self.speed > 0) & ~self.parked
         return np.where(moving, v, 0.0), np.where(moving, omega, 0.0)
 
     def _orca(self, pos: np.ndarray, yaw: np.ndarray, preferred: np.ndarray) -> np.ndarray:

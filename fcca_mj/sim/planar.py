@@ -2,7 +2,8 @@
 
 Each robot and obstacle is a rigid body on slide-x, slide-y and hinge-yaw
 joints. `velocity` actuators track the commanded planar velocity; their force
-range is mass x max_accel, which is the acceleration limit. Obstacles follow
+range is mass x max_accel, which is the acceleration limit (with the scenario's
+`instant_velocity` the robots' velocity is set to the command at each decision instead). Obstacles follow
 unicycle kinematics (forward speed along their heading plus a yaw rate). No
 gravity and no contacts: collisions are judged from positions on the scenario
 radii (docs/scenario.md), identically in both tiers.
@@ -22,8 +23,8 @@ import numpy as np
 from mujoco import batch as mjbatch
 
 from fcca_mj import MODELS
-from fcca_mj.scenario import Episode, ScenarioConfig
 from fcca_mj.deploy import YAW_HOLD_GAIN
+from fcca_mj.scenario import Episode, ScenarioConfig
 from fcca_mj.sim.base import Sim
 from fcca_mj.sim.obstacles import PatrolDriver
 
@@ -99,7 +100,8 @@ class PlanarSim(Sim):
         # joints are laid out body by body as (x, y, yaw); robots first, then obstacles
         self._robot = np.arange(n) * 3
         self._obstacle = (n + np.arange(m)) * 3
-        self.driver = PatrolDriver(n_envs, m, orca=cfg.obstacle_orca, radius=cfg.obstacle_radius, dt=cfg.dt)
+        self.driver = PatrolDriver(n_envs, m, orca=cfg.obstacle_orca, radius=cfg.obstacle_radius, dt=cfg.dt,
+                                   stop_at_end=cfg.obstacle_motion == "stop")
         self._unstable = np.zeros(n_envs, dtype=bool)
         self._data = mujoco.MjData(self.model)
 
@@ -124,6 +126,10 @@ class PlanarSim(Sim):
         c[:, self._robot] = robot_cmd[..., 0]
         c[:, self._robot + 1] = robot_cmd[..., 1]
         c[:, self._robot + 2] = -YAW_HOLD_GAIN * self.qpos[:, self._robot + 2]
+        if self.cfg.instant_velocity:
+            # the velocity actuators then hold the commanded velocity: zero tracking error, zero force
+            self.qvel[:, self._robot] = robot_cmd[..., 0]
+            self.qvel[:, self._robot + 1] = robot_cmd[..., 1]
         if self.n_obstacles:
             yaw = self.qpos[:, self._obstacle + 2]
             v, omega = self.driver.command(self.obstacle_pos(), yaw)

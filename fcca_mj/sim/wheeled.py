@@ -116,6 +116,9 @@ class WheeledSim(Sim):
 
     def __init__(self, cfg: ScenarioConfig, n_envs: int, *, nthread: int = 1, record_metrics: bool = True):
         super().__init__(cfg, n_envs)
+        if cfg.instant_velocity:
+            raise ValueError("instant_velocity is a planar-tier option: the wheeled tier's velocity comes from "
+                             "its wheels; use tier planar or set instant_velocity = false")
         self.model = build_wheeled_model(cfg)
         m = self.model
         self.substeps = int(round(cfg.dt * PHYSICS_HZ))
@@ -152,7 +155,8 @@ class WheeledSim(Sim):
         self.ctrl = self.batch.bind("ctrl")
         self._act_vel = self.batch.bind("actuator_velocity")  # bound before any call: refreshed by each
         self._warning = self.batch.warning  # (n_envs, mjNWARNING, 2), live
-        self.driver = PatrolDriver(n_envs, k, orca=cfg.obstacle_orca, radius=cfg.obstacle_radius, dt=cfg.dt)
+        self.driver = PatrolDriver(n_envs, k, orca=cfg.obstacle_orca, radius=cfg.obstacle_radius, dt=cfg.dt,
+                                   stop_at_end=cfg.obstacle_motion == "stop")
         self._unstable = np.zeros(n_envs, dtype=bool)
         self._frozen = np.zeros(n_envs, dtype=bool)
         self._warn_seen = np.zeros(n_envs, dtype=np.int64)
