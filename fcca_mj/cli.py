@@ -288,13 +288,14 @@ def cmd_sim2sim(args) -> int:
                          min_success=args.min_success)
         cfg = _scenario(args.scenario or policy_scenario(args.policy) or "complex")
         report = run_sim2sim(args.policy, cfg, episodes=args.episodes, seed=args.seed, perturbation=pert,
-                             thresholds=thr, n_envs=args.n_envs, progress=not args.quiet, out=args.json_out)
+                             thresholds=thr, n_envs=args.n_envs, progress=not args.quiet, out=args.json_out,
+                             profiles=args.profiles)
     except Sim2SimError as err:
         raise CLIError(str(err)) from None
     print(format_report(report))
     if args.json_out:
         print(f"report written to {args.json_out}")
-    return 0 if report["passed"] else 1
+    return report["exit_code"]
 
 
 def cmd_export(args) -> int:
@@ -455,7 +456,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_render)
 
-    p = sub.add_parser("sim2sim", help="pre-deployment gate: planar vs wheeled (+ perturbations); exit 0 pass, 1 fail")
+    p = sub.add_parser("sim2sim", help="pre-deployment gate: planar vs deployment profiles; exit 0 pass, 1 fail, "
+                                       "3 undecided")
     p.add_argument("--policy", required=True, help="policy.zip, a run directory or an exported .onnx")
     p.add_argument("--scenario", default=None, help="default: the policy's training scenario, else complex")
     p.add_argument("--episodes", type=int, default=50)
@@ -463,10 +465,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", dest="json_out", default=None, help="write the sim2sim report here")
     p.add_argument("--perturb", nargs="*", default=None, metavar="KEY=VALUE",
                    help="pos_noise=M diff_velocity=1 velocity_filter=A latency=D mass_scale=S friction_scale=S "
-                        "max_speed=V time_limit=T noise_seed=N")
+                        "max_speed=V time_limit=T noise_seed=N (the wheeled profile)")
+    p.add_argument("--profiles", nargs="+", default=None, metavar="NAME",
+                   help="wheeled arrival_stop index_goals large_obstacles obstacles_stop instant_velocity "
+                        "(default: all)")
     p.add_argument("--max-success-drop", type=float, default=0.05, help="gate: success drop (rate units)")
     p.add_argument("--max-formation-rise", type=float, default=0.25, help="gate: relative formation-error rise")
-    p.add_argument("--min-success", type=float, default=None, help="gate: absolute floor on wheeled success")
+    p.add_argument("--min-success", type=float, default=None, help="gate: absolute floor on each profile's success")
     p.add_argument("--n-envs", type=int, default=16)
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_sim2sim)

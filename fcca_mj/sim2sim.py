@@ -1,17 +1,26 @@
-"""The pre-deployment check: the same episodes in the `planar` (training) and `wheeled` tiers.
+"""The pre-deployment check: the same episodes in the training setting and in what deployment changes.
 
 The reference is the policy as trained: the `planar` tier with true observations.
-The candidate is the `wheeled` tier (240 Hz wheels, friction, torque limits)
-with the perturbations a real deployment adds (`Perturbation`): motion-capture
-position noise, velocities differenced from those positions, control latency,
-mass and friction errors. Both run exactly the same episodes
+Each profile (`PROFILES`) is a candidate run of the same episodes
 (`evaluate.episode_seed(seed, k)`, k = 0..episodes-1), so the differences are
-paired, episode by episode.
+paired, episode by episode:
+
+* `wheeled`: the wheeled tier (240 Hz wheels, friction, torque limits) with the
+  perturbations a real deployment adds (`Perturbation`): motion-capture position
+  noise, velocities differenced from those positions, control latency, mass and
+  friction errors;
+* one planar profile per thing another simulator or a lab changes, each alone:
+  robots stopped for good at arrival, goals assigned by index (crossing paths),
+  larger obstacles than the actor assumes, obstacles that stop at their
+  destination, velocity that follows the command at once.
 
 The gate (`Thresholds`, docs/deployment.md says why these numbers): success may
 drop by at most 5 percentage points and the mean formation error may rise by at
-most 25 %. `run_sim2sim` returns the report; the CLI prints the verdict and exits
-0 (pass) or 1 (fail), so a deployment script can branch on it.
+most 25 %. The success check is decided by the 95 % interval of the paired drop
+(`confidence.paired_difference_interval`): where it reaches across the limit the
+episodes cannot decide and the check is undecided. Each profile gets a verdict;
+the report's is FAIL if any profile fails, else UNDECIDED if any is undecided,
+else PASS, and the CLI exits 0 (pass), 1 (fail) or 3 (undecided).
 
 Observation perturbations are an actor wrapper (`MeasuredActor`): it rebuilds
 the actor's inputs from perturbed measurements with `deploy.build_inputs` (the
@@ -21,25 +30,26 @@ i.e. "stand still", until the first action comes out). Mass and friction scale
 the wheeled tier's compiled model (`body_mass`/`body_inertia` of the robots,
 `geom_friction` of every geom), which is then handed to the batch again.
 Scenario-level changes (`max_speed`, `time_limit`) define the task and apply to
-both tiers.
+every run.
 """
 
 from __future__ import annotations
 
 import time
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Callable, Sequence
 
 import numpy as np
 
+from fcca_mj.confidence import paired_difference_interval
 from fcca_mj.deploy import ObsParams, VelocityEstimator, build_inputs, flat_act
 from fcca_mj.evaluate import episode_seed, run_episodes
 from fcca_mj.metrics import EpisodeMetrics, eval_report, git_revision
 from fcca_mj.scenario import ScenarioConfig, make_scenario
 from fcca_mj.task import FCCATask
 
-SCHEMA = "fcca-mj/sim2sim/v1"
+SCHEMA = "fcca-mj/sim2sim/v2"
 ActFn = Callable[[dict], np.ndarray]  # inputs (B, ...) -> actions (B, 2)
 
 COMPARED = ("success_rate", "collision_rate", "timeout_rate", "hazard_incidents", "formation_error",
@@ -238,12 +248,18 @@ def scenario_for(cfg: ScenarioConfig, pert: Perturbation) -> ScenarioConfig:
 
 
 def run_tier(cfg: ScenarioConfig, tier: str, act: ActFn, pert: Perturbation, seed: int, episodes: int,
-             n_envs: int = 16, progress: bool = True, name: str = "policy") -> tuple[dict, list[EpisodeMetrics]]:
-    """One tier's episodes through `MeasuredActor`; returns (eval report, episode metrics in order)."""
-    params = ObsParams.from_scenario(cfg)
-    actor = MeasuredActor(act, params, pert)
+             n_envs: int = 16, progress: bool = True, name: str = "policy", params: ObsParams | None = None,
+             task_kwargs: dict | None = None) -> tuple[dict, list[EpisodeMetrics]]:
+    """One tier's episodes through `MeasuredActor`; returns (eval report, episode metrics in order).
+
+    params: what the actor assumes (default: from cfg); a profile that changes the world keeps the
+    nominal scenario's, as a deployed actor keeps its file's. task_kwargs: `FCCATask` options.
+    """
+    actor = MeasuredActor(act, params or ObsParams.from_scenario(cfg), pert)
     physics: dict = {}
     t0 = time.perf_counter()
+    run = lambda: run_episodes(cfg, tier, actor, [seed], episodes, n_envs=n_envs, progress=progress,  # noqa: E731
+                               task_kwargs=task_kwargs)
     if pert.physics:
         import fcca_mj.evaluate as ev
 
@@ -256,68 +272,137 @@ def run_tier(cfg: ScenarioConfig, tier: str, act: ActFn, pert: Perturbation, see
         # the duration of this call (see docs/deployment.md, "open points", for the hook that would replace it)
         orig, ev.FCCATask = ev.FCCATask, _Task
         try:
-            per_seed = run_episodes(cfg, tier, actor, [seed], episodes, n_envs=n_envs, progress=progress)
+            per_seed = run()
         finally:
             ev.FCCATask = orig
     else:
-        per_seed = run_episodes(cfg, tier, actor, [seed], episodes, n_envs=n_envs, progress=progress)
+        per_seed = run()
     wall = time.perf_counter() - t0
     report = eval_report(scenario=cfg.name, tier=tier, controller=name, seeds=[seed], episodes_per_seed=episodes,
                          per_seed=per_seed, wall_time_s=wall,
-                         extra={"perturbation": asdict(pert), "physics": physics})
+                         extra={"perturbation": asdict(pert), "physics": physics, "task_options": task_kwargs or {}})
     return report, per_seed[seed]
 
 
 def _paired(ref: list[EpisodeMetrics], cand: list[EpisodeMetrics], n_boot: int = 2000) -> dict:
-    """Episode-by-episode comparison, with bootstrap 95 % intervals of the two gated quantities."""
-    rs = np.array([e.success for e in ref], dtype=float)
-    cs = np.array([e.success for e in cand], dtype=float)
+    """Episode-by-episode comparison: the paired table and 95 % intervals of the two gated quantities.
+
+    Success drop: Newcombe's paired interval from Wilson bounds (`confidence.paired_difference_interval`);
+    formation rise: a bootstrap over episodes.
+    """
+    rs = np.array([e.success for e in ref], dtype=bool)
+    cs = np.array([e.success for e in cand], dtype=bool)
     rf = np.array([e.formation_error for e in ref])
     cf = np.array([e.formation_error for e in cand])
-    rng = np.random.default_rng(0)
-    idx = rng.integers(0, len(rs), size=(n_boot, len(rs)))
-    drop = rs[idx].mean(1) - cs[idx].mean(1)
+    table = {"both_succeed": int((rs & cs).sum()), "reference_only": int((rs & ~cs).sum()),
+             "candidate_only": int((~rs & cs).sum()), "neither": int((~rs & ~cs).sum())}
+    idx = np.random.default_rng(0).integers(0, len(rs), size=(n_boot, len(rs)))
     rise = cf[idx].mean(1) / np.maximum(rf[idx].mean(1), 1e-3) - 1.0
-    return {
-        "both_succeed": int(((rs == 1) & (cs == 1)).sum()),
-        "planar_only": int(((rs == 1) & (cs == 0)).sum()),
-        "wheeled_only": int(((rs == 0) & (cs == 1)).sum()),
-        "neither": int(((rs == 0) & (cs == 0)).sum()),
-        "success_drop_ci95": [float(np.percentile(drop, 2.5)), float(np.percentile(drop, 97.5))],
-        "formation_rise_ci95": [float(np.percentile(rise, 2.5)), float(np.percentile(rise, 97.5))],
-    }
+    return {**table, "success_drop_ci95": list(paired_difference_interval(*table.values())),
+            "formation_rise_ci95": [float(np.percentile(rise, 2.5)), float(np.percentile(rise, 97.5))]}
 
 
-def judge(ref: dict, cand: dict, thr: Thresholds) -> list[dict]:
-    """The gate's checks from the two metric tables."""
+def judge(ref: dict, cand: dict, thr: Thresholds, paired: dict | None = None) -> list[dict]:
+    """The gate's checks from the two metric tables; each has a `status`: pass, fail or undecided.
+
+    With `paired` (from `_paired`) the success check is decided by the 95 % interval of the drop: pass
+    when it lies at or below the limit, fail when above it, undecided when it reaches across it (the
+    episode count cannot tell). Without it, and for the other checks, the point estimate decides.
+    """
     drop = ref["success_rate"] - cand["success_rate"]
     rise = cand["formation_error"] / max(ref["formation_error"], 1e-3) - 1.0
+    text = (f"success {100 * ref['success_rate']:.1f} % -> {100 * cand['success_rate']:.1f} % "
+            f"(drop {100 * drop:+.1f} points")
+    if paired is None:
+        status = "pass" if drop <= thr.success_drop + 1e-12 else "fail"
+        text += f", limit {100 * thr.success_drop:.1f})"
+    else:
+        lo, hi = paired["success_drop_ci95"]
+        status = "pass" if hi <= thr.success_drop + 1e-12 else ("fail" if lo > thr.success_drop + 1e-12
+                                                                 else "undecided")
+        text += f", 95 % CI [{100 * lo:+.1f}, {100 * hi:+.1f}], limit {100 * thr.success_drop:.1f})"
+        if status == "undecided":
+            text += ": the interval reaches across the limit, these episodes cannot decide it; run more"
+    rise_ok = rise <= thr.formation_rise + 1e-12
     checks = [
-        {"name": "success_drop", "value": drop, "limit": thr.success_drop,
-         "passed": bool(drop <= thr.success_drop + 1e-12),
-         "text": f"success {100 * ref['success_rate']:.1f} % -> {100 * cand['success_rate']:.1f} % "
-                 f"(drop {100 * drop:+.1f} points, limit {100 * thr.success_drop:.1f})"},
-        {"name": "formation_rise", "value": rise, "limit": thr.formation_rise,
-         "passed": bool(rise <= thr.formation_rise + 1e-12),
+        {"name": "success_drop", "value": drop, "limit": thr.success_drop, "status": status,
+         "passed": status == "pass", "text": text},
+        {"name": "formation_rise", "value": rise, "limit": thr.formation_rise, "status": "pass" if rise_ok else "fail",
+         "passed": bool(rise_ok),
          "text": f"formation error {ref['formation_error']:.4f} -> {cand['formation_error']:.4f} "
                  f"({100 * rise:+.1f} %, limit +{100 * thr.formation_rise:.0f} %)"},
     ]
     if thr.min_success is not None:
+        ok = cand["success_rate"] >= thr.min_success
         checks.append({"name": "min_success", "value": cand["success_rate"], "limit": thr.min_success,
-                       "passed": bool(cand["success_rate"] >= thr.min_success),
-                       "text": f"wheeled success {100 * cand['success_rate']:.1f} % "
+                       "status": "pass" if ok else "fail", "passed": bool(ok),
+                       "text": f"candidate success {100 * cand['success_rate']:.1f} % "
                                f"(floor {100 * thr.min_success:.1f} %)"})
     return checks
 
 
+def verdict_of(statuses: Sequence[str]) -> str:
+    """FAIL if anything failed, else UNDECIDED if anything is undecided, else PASS."""
+    return "FAIL" if "fail" in statuses else ("UNDECIDED" if "undecided" in statuses else "PASS")
+
+
+EXIT_CODES = {"PASS": 0, "FAIL": 1, "UNDECIDED": 3}  # 2: bad input
+
+
+@dataclass(frozen=True)
+class Profile:
+    """One candidate run against the nominal reference: what a deployment (or another simulator) changes."""
+
+    name: str
+    tier: str
+    text: str
+    scenario: dict = field(default_factory=dict)  # ScenarioConfig fields of the candidate's world
+    task: dict = field(default_factory=dict)  # FCCATask options
+    perturbed: bool = False  # the --perturb measurement and physics perturbations apply
+
+
+PROFILES = {p.name: p for p in (
+    Profile("wheeled", "wheeled", "wheeled tier (240 Hz wheels, friction, torque limits) with the perturbations",
+            perturbed=True),
+    Profile("arrival_stop", "planar", "a robot inside its goal tolerance is stopped for good",
+            task={"arrival_stop": True}),
+    Profile("index_goals", "planar", "robot i drives to triangle vertex i: paths may cross",
+            scenario={"goal_assignment": "index"}),
+    Profile("large_obstacles", "planar", "obstacles of 0.35-0.40 m; the actor still assumes the scenario's radius",
+            scenario={"obstacle_radius_range": (0.35, 0.40)}),
+    Profile("obstacles_stop", "planar", "moving obstacles stop at their destination instead of patrolling",
+            scenario={"obstacle_motion": "stop"}),
+    Profile("instant_velocity", "planar", "velocity follows the command at once (no acceleration limit)",
+            scenario={"instant_velocity": True}),
+)}
+
+
+def _profiles(names: Sequence[str] | None) -> list[Profile]:
+    if not names:
+        return list(PROFILES.values())
+    unknown = [n for n in names if n not in PROFILES]
+    if unknown:
+        raise Sim2SimError(f"unknown profile {unknown[0]!r}: use one or more of {', '.join(PROFILES)}")
+    return [PROFILES[n] for n in dict.fromkeys(names)]
+
+
 def run_sim2sim(policy: str | Path | ActFn, cfg: ScenarioConfig, *, episodes: int = 50, seed: int = 0,
                 perturbation: Perturbation | None = None, thresholds: Thresholds | None = None, n_envs: int = 16,
-                progress: bool = True, name: str | None = None, out: str | Path | None = None) -> dict:
-    """Run the check and return (and optionally write) the sim2sim report (schema fcca-mj/sim2sim/v1)."""
+                progress: bool = True, name: str | None = None, out: str | Path | None = None,
+                profiles: Sequence[str] | None = None) -> dict:
+    """Run the check and return (and optionally write) the sim2sim report (schema fcca-mj/sim2sim/v2).
+
+    The reference is the planar tier with true observations; every profile (default: all of
+    `PROFILES`) is a candidate run on the same episodes, compared with it and judged on its own.
+    """
     pert = perturbation or Perturbation()
     thr = thresholds or Thresholds()
+    chosen = _profiles(profiles)
     if episodes <= 0:
         raise Sim2SimError(f"episodes must be positive, got {episodes}")
+    if (pert.physics or pert.observes or pert.latency) and not any(p.perturbed for p in chosen):
+        raise Sim2SimError("measurement, latency, mass and friction perturbations apply to the wheeled profile "
+                           "only: add wheeled to --profiles")
     if callable(policy) and not isinstance(policy, (str, Path)):
         act, label, onnx_params = policy, name or "actor", None
     else:
@@ -342,13 +427,35 @@ def run_sim2sim(policy: str | Path | ActFn, cfg: ScenarioConfig, *, episodes: in
                              f"{getattr(here, key)}: observations follow the scenario")
     t0 = time.perf_counter()
     nominal = Perturbation(max_speed=pert.max_speed, time_limit=pert.time_limit)
-    ref, ref_eps = run_tier(cfg, "planar", act, nominal, seed, episodes, n_envs, progress, label)
-    cand, cand_eps = run_tier(cfg, "wheeled", act, pert, seed, episodes, n_envs, progress, label)
-    rm, cm = ref["metrics"], cand["metrics"]
-    diff = {k: (None if rm[k] is None or cm[k] is None else cm[k] - rm[k]) for k in COMPARED}
-    rel = {k: (None if diff[k] is None or not rm[k] else diff[k] / abs(rm[k])) for k in COMPARED}
-    checks = judge(rm, cm, thr)
-    passed = all(c["passed"] for c in checks)
+    params = ObsParams.from_scenario(cfg)
+    ref, ref_eps = run_tier(cfg, "planar", act, nominal, seed, episodes, n_envs, progress, label, params)
+    rm = ref["metrics"]
+    results = {}
+    for prof in chosen:
+        world = make_scenario({**cfg.model_dump(), **prof.scenario}, source=f"profile {prof.name!r}") \
+            if prof.scenario else cfg
+        cand, cand_eps = run_tier(world, prof.tier, act, pert if prof.perturbed else nominal, seed, episodes,
+                                  n_envs, progress, label, params, prof.task)
+        cm = cand["metrics"]
+        diff = {k: (None if rm[k] is None or cm[k] is None else cm[k] - rm[k]) for k in COMPARED}
+        paired = _paired(ref_eps, cand_eps)
+        checks = judge(rm, cm, thr, paired)
+        entry = {
+            "text": prof.text, "tier": prof.tier, "scenario_changes": prof.scenario, "task_options": prof.task,
+            "perturbed": prof.perturbed, "report": cand, "difference": diff,
+            "relative": {k: (None if diff[k] is None or not rm[k] else diff[k] / abs(rm[k])) for k in COMPARED},
+            "paired": paired, "checks": checks, "verdict": verdict_of([c["status"] for c in checks]),
+            "unstable_episodes": int(sum(e.unstable for e in cand_eps)),
+            "per_episode": [{"seed": r.seed, "reference_success": r.success, "success": c.success,
+                             "collision": c.collision, "timeout": c.timeout,
+                             "reference_formation_error": r.formation_error, "formation_error": c.formation_error}
+                            for r, c in zip(ref_eps, cand_eps)],
+        }
+        if prof.tier == "wheeled":
+            entry["wheel_tracking_error"] = cm.get("wheel_tracking_error")
+            entry["torque_saturation"] = cm.get("torque_saturation")
+        results[prof.name] = entry
+    verdict = verdict_of([r["verdict"].lower() for r in results.values()])
     report = {
         "schema": SCHEMA,
         "policy": label,
@@ -358,23 +465,14 @@ def run_sim2sim(policy: str | Path | ActFn, cfg: ScenarioConfig, *, episodes: in
         "episode_seeds": [episode_seed(seed, k) for k in range(episodes)],
         "perturbation": asdict(pert),
         "thresholds": asdict(thr),
-        "tiers": {"planar": ref, "wheeled": cand},
-        "difference": diff,
-        "relative": rel,
-        "paired": _paired(ref_eps, cand_eps),
-        "wheel_tracking_error": cm.get("wheel_tracking_error"),
-        "torque_saturation": cm.get("torque_saturation"),
-        "unstable_episodes": int(sum(e.unstable for e in cand_eps)),
+        "reference": ref,
+        "profiles": results,
         "notes": notes,
-        "per_episode": [{"seed": r.seed, "planar_success": r.success, "wheeled_success": c.success,
-                         "planar_formation_error": r.formation_error, "wheeled_formation_error": c.formation_error,
-                         "wheeled_wheel_tracking_error": (c.extra or {}).get("wheel_tracking_error"),
-                         "wheeled_torque_saturation": (c.extra or {}).get("torque_saturation")}
-                        for r, c in zip(ref_eps, cand_eps)],
-        "checks": checks,
-        "passed": passed,
-        "verdict": "PASS" if passed else "FAIL",
-        "wall_time_s": {"planar": ref["wall_time_s"], "wheeled": cand["wall_time_s"],
+        "passed": verdict == "PASS",
+        "verdict": verdict,
+        "exit_code": EXIT_CODES[verdict],
+        "wall_time_s": {"reference": ref["wall_time_s"],
+                        **{k: r["report"]["wall_time_s"] for k, r in results.items()},
                         "total": time.perf_counter() - t0},
         "git_revision": git_revision(),
     }
@@ -386,32 +484,37 @@ def run_sim2sim(policy: str | Path | ActFn, cfg: ScenarioConfig, *, episodes: in
 
 
 def format_report(report: dict) -> str:
-    """A side-by-side table and the verdict, for the terminal."""
-    p, w = report["tiers"]["planar"]["metrics"], report["tiers"]["wheeled"]["metrics"]
-    fmt = lambda v, d=3: "-" if v is None else f"{v:.{d}f}"  # noqa: E731
-    rows = [("success rate", "success_rate", 3), ("collision rate", "collision_rate", 3),
-            ("timeout rate", "timeout_rate", 3), ("hazard incidents / ep", "hazard_incidents", 2),
-            ("formation error (mean f)", "formation_error", 4), ("formation error (sum f)", "formation_error_sum", 1),
-            ("avg time to goal [s]", "avg_time_s", 2), ("avg |accel| [m/s^2]", "avg_accel", 3)]
+    """One row per profile against the reference, its checks, and the verdict, for the terminal."""
+    pct = lambda v: "-" if v is None else f"{100 * v:5.1f}"  # noqa: E731
+    dpct = lambda v: "" if v is None else f" ({100 * v:+.1f})"  # noqa: E731
     pert = {k: v for k, v in report["perturbation"].items() if v != getattr(Perturbation(), k)}
+    rm = report["reference"]["metrics"]
     lines = [f"sim2sim {report['policy']} on {report['scenario']}: {report['episodes']} episodes, seed "
-             f"{report['seed']}, perturbation {pert or 'none'}",
-             f"  {'metric':<26} {'planar':>9} {'wheeled':>9} {'diff':>9}"]
-    for label, key, d in rows:
-        diff = report["difference"].get(key)
-        lines.append(f"  {label:<26} {fmt(p[key], d):>9} {fmt(w[key], d):>9} {fmt(diff, d):>9}")
-    lines.append(f"  wheel-speed tracking error (mean |w - w*| / w_max): {fmt(report['wheel_tracking_error'], 4)}")
-    sat = report["torque_saturation"]
-    lines.append(f"  time any motor is torque-saturated: {'-' if sat is None else f'{100 * sat:.1f} %'}")
-    pr = report["paired"]
-    lines.append(f"  paired: both succeed {pr['both_succeed']}, planar only {pr['planar_only']}, wheeled only "
-                 f"{pr['wheeled_only']}, neither {pr['neither']}; success drop 95 % CI "
-                 f"[{100 * pr['success_drop_ci95'][0]:+.1f}, {100 * pr['success_drop_ci95'][1]:+.1f}] points")
+             f"{report['seed']}, perturbation {pert or 'none'} (wheeled profile)",
+             f"  {'profile':<18} {'success %':>15} {'collision %':>15} {'timeout %':>15} {'formation f':>12}  verdict",
+             f"  {'reference planar':<18} {pct(rm['success_rate']):>15} {pct(rm['collision_rate']):>15} "
+             f"{pct(rm['timeout_rate']):>15} {rm['formation_error']:>12.4f}"]
+    for name, r in report["profiles"].items():
+        m, d = r["report"]["metrics"], r["difference"]
+        cells = [pct(m[k]) + dpct(d[k]) for k in ("success_rate", "collision_rate", "timeout_rate")]
+        lines.append(f"  {name:<18} {cells[0]:>15} {cells[1]:>15} {cells[2]:>15} {m['formation_error']:>12.4f}  "
+                     f"{r['verdict']}")
+    for name, r in report["profiles"].items():
+        lines.append(f"  {name}: {r['text']}")
+        if "wheel_tracking_error" in r:
+            sat = r["torque_saturation"]
+            err = r["wheel_tracking_error"]
+            lines.append(f"    wheel-speed tracking error (mean |w - w*| / w_max) "
+                         f"{'-' if err is None else f'{err:.4f}'}, any motor torque-saturated "
+                         f"{'-' if sat is None else f'{100 * sat:.1f} %'} of the time")
+        pr = r["paired"]
+        lines.append(f"    paired: both succeed {pr['both_succeed']}, reference only {pr['reference_only']}, "
+                     f"{name} only {pr['candidate_only']}, neither {pr['neither']}")
+        if r["unstable_episodes"]:
+            lines.append(f"    WARNING: {r['unstable_episodes']} episode(s) blew up (physics)")
+        for c in r["checks"]:
+            lines.append(f"    [{ {'pass': 'ok', 'fail': 'FAIL', 'undecided': '??'}[c['status']] }] {c['text']}")
     for note in report.get("notes", []):
         lines.append(f"  NOTE: {note}")
-    if report["unstable_episodes"]:
-        lines.append(f"  WARNING: {report['unstable_episodes']} wheeled episode(s) blew up (physics)")
-    for c in report["checks"]:
-        lines.append(f"  [{'ok' if c['passed'] else 'FAIL'}] {c['text']}")
     lines.append(f"verdict: {report['verdict']} ({report['wall_time_s']['total']:.1f} s)")
     return "\n".join(lines)

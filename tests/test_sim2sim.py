@@ -2,6 +2,7 @@
 
 import json
 import warnings
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -11,8 +12,8 @@ from fcca_mj.deploy import INPUT_NAMES, METADATA_KEY, ObsParams
 from fcca_mj.evaluate import episode_seed, policy_actor
 from fcca_mj.observe import NEAR_SCALE
 from fcca_mj.scenario import load_scenario
-from fcca_mj.sim2sim import (MeasuredActor, Perturbation, Sim2SimError, Thresholds, apply_physics, judge,
-                             load_actor, run_sim2sim)
+from fcca_mj.sim2sim import (PROFILES, MeasuredActor, Perturbation, Sim2SimError, Thresholds, _paired, apply_physics,
+                             judge, load_actor, run_sim2sim)
 from fcca_mj.task import FCCATask
 
 
@@ -40,39 +41,58 @@ def goal_seeker_onnx(path, cfg, gain: float = 2.0):
     return path
 
 
-def test_cli_report_has_both_tiers_and_a_verdict(tiny_policy, tmp_path):
+def test_cli_report_has_every_profile_and_a_verdict(tiny_policy, tmp_path):
     out = tmp_path / "report.json"
     rc = main(["sim2sim", "--policy", str(tiny_policy), "--episodes", "4", "--seed", "0", "--n-envs", "4",
                "--json", str(out), "--perturb", "time_limit=8", "--quiet"])
     rep = json.loads(out.read_text())
-    assert rep["schema"] == "fcca-mj/sim2sim/v1"
+    assert rep["schema"] == "fcca-mj/sim2sim/v2"
     assert rep["scenario"] == "open"  # from the run's config.json
     assert rep["episode_seeds"] == [episode_seed(0, k) for k in range(4)]
-    assert set(rep["tiers"]) == {"planar", "wheeled"}
-    for tier, r in rep["tiers"].items():
-        assert r["tier"] == tier and r["metrics"]["episodes"] == 4
-    assert {"success_rate", "formation_error"} <= set(rep["difference"])
-    assert 0.0 <= rep["wheel_tracking_error"] < 1.0 and 0.0 <= rep["torque_saturation"] <= 1.0
-    assert [c["name"] for c in rep["checks"]] == ["success_drop", "formation_rise"]
-    assert rep["verdict"] in ("PASS", "FAIL") and rc == (0 if rep["passed"] else 1)
-    assert len(rep["per_episode"]) == 4
+    assert rep["reference"]["tier"] == "planar" and rep["reference"]["metrics"]["episodes"] == 4
+    assert list(rep["profiles"]) == list(PROFILES)
+    for name, prof in rep["profiles"].items():
+        assert prof["report"]["tier"] == PROFILES[name].tier and prof["report"]["metrics"]["episodes"] == 4
+        assert {"success_rate", "collision_rate", "timeout_rate"} <= set(prof["difference"])
+        assert [c["name"] for c in prof["checks"]] == ["success_drop", "formation_rise"]
+        assert prof["verdict"] in ("PASS", "FAIL", "UNDECIDED") and len(prof["per_episode"]) == 4
+    wheeled = rep["profiles"]["wheeled"]
+    assert 0.0 <= wheeled["wheel_tracking_error"] < 1.0 and 0.0 <= wheeled["torque_saturation"] <= 1.0
+    assert rep["profiles"]["arrival_stop"]["report"]["task_options"] == {"arrival_stop": True}
+    assert rep["verdict"] in ("PASS", "FAIL", "UNDECIDED") and rc == {"PASS": 0, "FAIL": 1, "UNDECIDED": 3}[rep["verdict"]]
 
 
-def test_broken_latency_fails_the_gate(tmp_path, capsys):
+def test_broken_latency_fails_the_gate_and_few_episodes_cannot_pass_it(tmp_path, capsys):
     cfg = load_scenario("open")
     actor = goal_seeker_onnx(tmp_path / "seek.onnx", cfg)
-    common = ["sim2sim", "--policy", str(actor), "--scenario", "open", "--episodes", "4", "--n-envs", "4",
-              "--quiet", "--perturb", "time_limit=20"]
+    common = ["sim2sim", "--policy", str(actor), "--scenario", "open", "--episodes", "6", "--n-envs", "6",
+              "--quiet", "--profiles", "wheeled", "--perturb", "time_limit=20"]
     ok = tmp_path / "ok.json"
-    assert main(common + ["--json", str(ok)]) == 0
+    assert main(common + ["--json", str(ok)]) == 3  # 6 episodes cannot show a drop below 5 points
     nominal = json.loads(ok.read_text())
-    assert nominal["tiers"]["planar"]["metrics"]["success_rate"] >= 0.5  # the seeker does reach the goals
+    assert nominal["reference"]["metrics"]["success_rate"] >= 0.5  # the seeker does reach the goals
+    check = nominal["profiles"]["wheeled"]["checks"][0]
+    assert nominal["verdict"] == "UNDECIDED" and check["status"] == "undecided" and "cannot decide" in check["text"]
     bad = tmp_path / "bad.json"
     assert main(common + ["latency=10", "--json", str(bad)]) == 1  # 1 s between seeing and acting
     rep = json.loads(bad.read_text())
     assert rep["verdict"] == "FAIL" and rep["perturbation"]["latency"] == 10
-    assert not next(c for c in rep["checks"] if c["name"] == "success_drop")["passed"]
+    assert rep["profiles"]["wheeled"]["checks"][0]["status"] == "fail"
     assert "verdict: FAIL" in capsys.readouterr().out
+
+
+def test_undecided_when_the_interval_reaches_across_the_limit():
+    def status(both, ref_only, cand_only=0, neither=0):
+        ref = [1] * (both + ref_only) + [0] * (cand_only + neither)
+        cand = [1] * both + [0] * ref_only + [1] * cand_only + [0] * neither
+        episodes = lambda outcomes: [SimpleNamespace(success=bool(x), formation_error=0.2) for x in outcomes]  # noqa: E731
+        rate = lambda outcomes: {"success_rate": float(np.mean(outcomes)), "formation_error": 0.2}  # noqa: E731
+        return judge(rate(ref), rate(cand), Thresholds(), _paired(episodes(ref), episodes(cand)))[0]["status"]
+
+    assert status(9, 1) == "undecided"  # the reported case: 10 episodes, one lost
+    assert status(50, 0) == "undecided"  # nothing lost, but 50 episodes cannot exclude a 7-point drop
+    assert status(100, 0) == "pass" and status(290, 3, 1) == "pass"
+    assert status(270, 30) == "fail"  # 10 points lost on 300 episodes
 
 
 def test_judge_thresholds():
@@ -95,6 +115,10 @@ def test_perturbation_parsing_and_cli_errors(tiny_policy, capsys):
         Perturbation.parse(["mass_scale=-1"])
     assert main(["sim2sim", "--policy", str(tiny_policy), "--perturb", "wobble=1"]) == 2
     assert "wobble" in capsys.readouterr().err
+    assert main(["sim2sim", "--policy", str(tiny_policy), "--profiles", "moon_gravity"]) == 2
+    assert "unknown profile 'moon_gravity'" in capsys.readouterr().err
+    assert main(["sim2sim", "--policy", str(tiny_policy), "--profiles", "index_goals", "--perturb", "latency=1"]) == 2
+    assert "wheeled profile" in capsys.readouterr().err
 
 
 def test_nominal_measured_actor_equals_policy_actor(tiny_policy):
@@ -176,6 +200,7 @@ def test_api_run_with_a_callable_and_physics(tmp_path):
 
     rep = run_sim2sim(seek, cfg, episodes=2, n_envs=2, progress=False, out=tmp_path / "r.json",
                       perturbation=Perturbation(mass_scale=1.3, friction_scale=0.8, time_limit=20))
-    assert rep["tiers"]["wheeled"]["physics"]["friction_scale"] == 0.8
-    assert rep["tiers"]["planar"]["physics"] == {}
+    assert rep["profiles"]["wheeled"]["report"]["physics"]["friction_scale"] == 0.8
+    assert rep["reference"]["physics"] == {} and rep["profiles"]["index_goals"]["report"]["physics"] == {}
+    assert rep["profiles"]["large_obstacles"]["scenario_changes"] == {"obstacle_radius_range": (0.35, 0.40)}
     assert json.loads((tmp_path / "r.json").read_text())["verdict"] == rep["verdict"]
