@@ -33,3 +33,26 @@ def test_shape():
     assert all(math.isfinite(x) for x in wilson_interval(1, 1))
     with pytest.raises(ValueError):
         wilson_interval(3, 2)
+
+
+def test_paired_difference_interval():
+    from fcca_mj.confidence import paired_difference_interval as paired
+
+    # no discordant pair: the interval is what n episodes cannot exclude, +- (1 - Wilson lower bound of n/n)
+    for n in (10, 50, 100):
+        lo, hi = paired(n, 0, 0, 0)
+        assert -lo == pytest.approx(1 - wilson_interval(n, n)[0]) and hi == pytest.approx(-lo)
+    assert paired(0, 0, 0, 0) == (-1.0, 1.0)
+    # swapping the two conditions negates the interval; the estimate lies inside it
+    lo, hi = paired(40, 7, 2, 1)
+    assert paired(40, 2, 7, 1) == pytest.approx((-hi, -lo))
+    assert lo < (7 - 2) / 50 < hi and -1 <= lo and hi <= 1
+    # positively correlated outcomes (the same hard episodes fail in both) narrow the interval below the
+    # unpaired square-and-add one built from the same Wilson bounds
+    p1, p2 = 45 / 50, 43 / 50
+    (l1, u1), (l2, u2) = wilson_interval(45, 50), wilson_interval(43, 50)
+    unpaired = (p1 - p2 - math.hypot(p1 - l1, u2 - p2), p1 - p2 + math.hypot(p2 - l2, u1 - p1))
+    lo, hi = paired(42, 3, 1, 4)
+    assert unpaired[0] < lo and hi < unpaired[1]
+    with pytest.raises(ValueError, match="counts"):
+        paired(-1, 0, 0, 0)
