@@ -314,6 +314,12 @@ def cmd_export(args) -> int:
     return 0
 
 
+def cmd_deploy(args) -> int:
+    from fcca_mj.deploy import run_cli
+
+    return run_cli(args)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="fcca-mj", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -483,6 +489,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--opset", type=int, default=17)
     p.add_argument("--json", dest="json_out", default=None, help="write the export report here")
     p.set_defaults(func=cmd_export)
+
+    p = sub.add_parser("deploy", help="run an exported actor on robots: JSON-line positions in, velocity commands out")
+    from fcca_mj.deploy import add_arguments
+
+    add_arguments(p)
+    p.set_defaults(func=cmd_deploy)
     return parser
 
 

@@ -222,34 +222,45 @@ def flat_act(act: Callable[[dict], np.ndarray], inputs: dict[str, np.ndarray]) -
     return np.asarray(act(flat)).reshape(e, n, 2)
 
 
+ASSIGNMENTS = ("non_crossing", "index")
+
+
 class FormationRunner:
     """The team controller at 10 Hz: mocap positions -> world velocity commands [m/s] per robot.
 
-    runner = FormationRunner("actor.onnx", goals)          # goals (N, 2), world frame [m]
+    runner = FormationRunner("actor.onnx", goals)          # goals (N, 2), world frame [m], any order
     cmd = runner.step(robot_xy, obstacle_xy, stamp=t)      # (N, 2) [m/s]; call once per decision
     twist = body_twist(cmd, robot_yaw)                     # (N, 3) for each robot's cmd_vel
 
+    assign: "non_crossing" (default) gives the goals to the robots at the first decision after a
+    reset the way training episodes do (`formation.assign_goals`: straight paths that do not
+    cross); `runner.goals` is then the assigned order. "index": robot i drives to goals[i].
     speed_limit: hardware cap on each command's norm [m/s] (does not change the normalization
     the policy was trained with, `params.max_speed`). velocity_filter: alpha of `VelocityEstimator`.
     A non-finite robot position (lost marker) makes every command 0 for that decision and sets
     `last_status` to "lost".
     """
 
-    def __init__(self, model: str | Path | OnnxActor, goals: np.ndarray, *, speed_limit: float | None = None,
-                 velocity_filter: float = 1.0, threads: int = 1):
+    def __init__(self, model: str | Path | OnnxActor, goals: np.ndarray, *, assign: str = "non_crossing",
+                 speed_limit: float | None = None, velocity_filter: float = 1.0, threads: int = 1):
+        if assign not in ASSIGNMENTS:
+            raise ValueError(f"assign={assign!r}: use one of {', '.join(ASSIGNMENTS)}")
         self.actor = model if isinstance(model, OnnxActor) else OnnxActor(model, threads=threads)
         self.params = self.actor.params
+        self.assign = assign
         self.speed_limit = speed_limit
         self._robots = VelocityEstimator(self.params.dt, velocity_filter)
         self._obstacles = VelocityEstimator(self.params.dt, velocity_filter)
         self.reset(goals)
 
     def reset(self, goals: np.ndarray | None = None) -> None:
+        """Start a new run (velocity history cleared; goals reassigned at the next decision)."""
         if goals is not None:
             g = np.asarray(goals, dtype=float)
-            if g.shape != (self.params.n_robots, 2):
-                raise ValueError(f"goals must be ({self.params.n_robots}, 2), got {g.shape}")
+            if g.shape != (self.params.n_robots, 2) or not np.isfinite(g).all():
+                raise ValueError(f"goals must be ({self.params.n_robots}, 2) finite positions, got shape {g.shape}")
             self.goals = g
+        self.assigned = self.assign == "index"
         self._robots.reset()
         self._obstacles.reset()
         self.last_inputs: dict[str, np.ndarray] | None = None
@@ -268,6 +279,9 @@ class FormationRunner:
         if not (np.isfinite(pos).all() and np.isfinite(vel).all()):
             self.last_status = "lost"
             return np.zeros((n, 2))
+        if not self.assigned:
+            self.goals = fm.assign_goals(pos[0], self.goals)
+            self.assigned = True
         # an obstacle whose marker is lost is left out of this decision
         ok = np.isfinite(opos).all(axis=-1)[0] & np.isfinite(ovel).all(axis=-1)[0]
         inputs = build_inputs(pos, vel, self.goals[None], opos[:, ok], ovel[:, ok], self.params)
@@ -275,9 +289,13 @@ class FormationRunner:
         self.last_inputs, self.last_actions, self.last_status = inputs, actions, "ok"
         return clean_commands(actions, self.params.max_speed, self.speed_limit)
 
-    def step(self, robot_pos: np.ndarray, obstacle_pos: np.ndarray | None = None,
-             stamp: float | None = None) -> np.ndarray:
-        """One decision from positions only (velocities differenced): (N, 2) world velocity [m/s]."""
+    def step(self, robot_pos: np.ndarray, obstacle_pos: np.ndarray | None = None, stamp: float | None = None,
+             obstacle_vel: np.ndarray | None = None) -> np.ndarray:
+        """One decision from positions (velocities differenced): (N, 2) world velocity [m/s].
+
+        obstacle_vel: the obstacles' measured velocities (M, 2), if the tracker gives them;
+        else they are differenced like the robots'.
+        """
         n = self.params.n_robots
         pos = np.asarray(robot_pos, dtype=float).reshape(1, n, 2)
         opos = np.zeros((1, 0, 2)) if obstacle_pos is None else np.asarray(obstacle_pos, dtype=float).reshape(1, -1, 2)
@@ -288,7 +306,10 @@ class FormationRunner:
         vel = self._robots.update(pos, stamp)
         if self._obstacles.prev is not None and self._obstacles.prev.shape != opos.shape:
             self._obstacles.reset()  # the set of tracked obstacles changed
-        ovel = self._obstacles.update(opos, stamp) if opos.shape[1] else np.zeros_like(opos)
+        if obstacle_vel is not None:
+            ovel = np.asarray(obstacle_vel, dtype=float).reshape(opos.shape)
+        else:
+            ovel = self._obstacles.update(opos, stamp) if opos.shape[1] else np.zeros_like(opos)
         return self.act(pos[0], vel[0], opos[0], ovel[0])
 
 
@@ -296,3 +317,160 @@ def feature_sizes(n_robots: int) -> dict[str, tuple[int, ...]]:
     """Per-row shapes of the actor's inputs."""
     return {"agent": (agent_feature_size(n_robots),), "obstacles": (K_OBSTACLES, OBSTACLE_FEATURES),
             "obstacle_mask": (K_OBSTACLES,)}
+
+
+# --------------------------------------------------------------------------------- JSON lines (fcca-mj deploy)
+
+
+class DeployInputError(ValueError):
+    """A measurement line that cannot be used; the message names the field."""
+
+
+def _points(d: dict, key: str, rows: int | None, required: bool) -> np.ndarray | None:
+    """d[key] as an (rows, 2) array; a null entry is a lost marker (NaN)."""
+    value = d.get(key)
+    if value is None:
+        if required:
+            raise DeployInputError(f"field {key!r} is missing: give [[x, y], ...] in metres")
+        return None
+    want = f"{rows} [x, y] pairs" if rows is not None else "a list of [x, y] pairs"
+    problem = DeployInputError(f"field {key!r} must hold {want} of numbers (null for a lost marker), "
+                               f"got {json.dumps(value)[:80]}")
+    if not isinstance(value, list) or (rows is not None and len(value) != rows):
+        raise problem
+    try:
+        a = np.array([[np.nan, np.nan] if p is None else p for p in value], dtype=float)
+    except (TypeError, ValueError):
+        raise problem from None
+    if a.size == 0:
+        return a.reshape(0, 2)
+    if a.shape != (len(value), 2):
+        raise problem
+    return a
+
+
+def parse_measurement(line: str, n_robots: int) -> dict:
+    """One JSON line of measurements -> arrays (docs/deployment.md, "fcca-mj deploy", has the format).
+
+    {"t": 0.1, "robots": [[x, y], ...], "yaw": [...], "obstacles": [[x, y], ...],
+     "obstacle_velocities": [[vx, vy], ...]}; only "robots" is required. null entries are lost markers.
+    """
+    try:
+        d = json.loads(line)
+    except ValueError as err:
+        raise DeployInputError(f"not a JSON object ({err.msg})") from None
+    if not isinstance(d, dict):
+        raise DeployInputError('a line must be a JSON object like {"robots": [[x, y], ...]}')
+    unknown = sorted(set(d) - {"t", "robots", "yaw", "obstacles", "obstacle_velocities"})
+    if unknown:
+        raise DeployInputError(f"unknown field {unknown[0]!r}: use t, robots, yaw, obstacles, obstacle_velocities")
+    t = d.get("t")
+    if t is not None and not isinstance(t, (int, float)):
+        raise DeployInputError(f"field 't' must be a time stamp in seconds, got {t!r}")
+    robots = _points(d, "robots", n_robots, True)
+    obstacles = _points(d, "obstacles", None, False)
+    ovel = _points(d, "obstacle_velocities", None if obstacles is None else len(obstacles), False)
+    if ovel is not None and obstacles is None:
+        raise DeployInputError("field 'obstacle_velocities' needs 'obstacles' (their positions) in the same line")
+    yaw = d.get("yaw")
+    if yaw is not None:
+        try:
+            yaw = np.asarray(yaw, dtype=float).reshape(n_robots)
+        except (TypeError, ValueError):
+            raise DeployInputError(f"field 'yaw' must hold {n_robots} headings in radians") from None
+    return {"t": None if t is None else float(t), "robots": robots, "yaw": yaw, "obstacles": obstacles,
+            "obstacle_velocities": ovel}
+
+
+def serve(runner: FormationRunner, lines: Iterable[str], write: Callable[[str], None],
+          warn: Callable[[str], None] = lambda msg: None) -> int:
+    """Measurements in (JSON lines), commands out (JSON lines), one per non-empty input line.
+
+    Each output line is {"t", "cmd": [[vx, vy], ...] (world frame, m/s), "status": "ok" | "lost" |
+    "bad_input", "goal_distance": [...] (m)} plus "twist": [[vx, vy, wz], ...] (body frame) when
+    the input gave "yaw". A bad line is answered with a stop command and reported through `warn`;
+    returns the number of bad lines.
+    """
+    n = runner.params.n_robots
+    bad = 0
+    for k, line in enumerate(lines, 1):
+        if not line.strip():
+            continue
+        try:
+            m = parse_measurement(line, n)
+        except DeployInputError as err:
+            bad += 1
+            warn(f"line {k}: {err}")
+            write(json.dumps({"t": None, "cmd": [[0.0, 0.0]] * n, "status": "bad_input"}))
+            continue
+        was_assigned = runner.assigned
+        cmd = runner.step(m["robots"], m["obstacles"], stamp=m["t"], obstacle_vel=m["obstacle_velocities"])
+        if runner.assigned and not was_assigned:
+            warn(f"goals assigned (robot i -> [x, y]): {np.round(runner.goals, 4).tolist()}")
+        dist = np.linalg.norm(runner.goals - m["robots"], axis=-1)
+        out = {"t": m["t"], "cmd": np.round(cmd, 6).tolist(), "status": runner.last_status,
+               "goal_distance": [None if not np.isfinite(x) else round(float(x), 4) for x in dist]}
+        if m["yaw"] is not None:
+            out["twist"] = np.round(body_twist(cmd, m["yaw"]), 6).tolist()
+        write(json.dumps(out))
+    return bad
+
+
+# --------------------------------------------------------------------------------- command line
+
+
+def add_arguments(p) -> None:
+    """The options of `fcca-mj deploy` (also `python -m fcca_mj.deploy`, which needs no torch)."""
+    p.add_argument("--actor", required=True, help="the exported actor (.onnx, from `fcca-mj export`)")
+    where = p.add_mutually_exclusive_group(required=True)
+    where.add_argument("--goals", nargs="+", type=float, metavar="X Y",
+                       help="the formation's vertices [m], x y per robot, in any order (see --assign)")
+    where.add_argument("--anchor", nargs=2, type=float, metavar=("X", "Y"),
+                       help="where the first vertex goes [m]; the others follow the actor's formation offsets")
+    p.add_argument("--assign", choices=ASSIGNMENTS, default="non_crossing",
+                   help="non_crossing: goals given to the robots as training did (paths do not cross); "
+                        "index: robot i -> goal i")
+    p.add_argument("--input", default="-", help="JSON lines of measurements: a file, or - for stdin (default)")
+    p.add_argument("--speed-limit", type=float, default=None, help="hardware cap on each command [m/s]")
+    p.add_argument("--velocity-filter", type=float, default=1.0, help="weight of the newest differenced velocity")
+
+
+def run_cli(args) -> int:
+    """Read measurements, write commands (stdout, flushed per line), report on stderr. Exit 0, or 2 on bad input."""
+    import sys
+
+    def warn(msg: str) -> None:
+        print(f"fcca-mj deploy: {msg}", file=sys.stderr, flush=True)
+
+    try:
+        actor = OnnxActor(args.actor)
+        n = actor.params.n_robots
+        if args.anchor is not None:
+            goals = np.asarray(args.anchor) + np.asarray(actor.params.desired_offsets)
+        elif len(args.goals) != 2 * n:
+            raise ValueError(f"--goals needs {2 * n} numbers (x y for each of {n} robots), got {len(args.goals)}")
+        else:
+            goals = np.asarray(args.goals).reshape(n, 2)
+        if args.speed_limit is not None and not args.speed_limit > 0:
+            raise ValueError(f"--speed-limit must be > 0 m/s, got {args.speed_limit}")
+        runner = FormationRunner(actor, goals, assign=args.assign, speed_limit=args.speed_limit,
+                                 velocity_filter=args.velocity_filter)
+        source = sys.stdin if args.input == "-" else open(args.input, encoding="utf-8")
+    except (OSError, ValueError) as err:
+        warn(f"error: {err}")
+        return 2
+    with source:
+        bad = serve(runner, source, lambda line: print(line, flush=True), warn)
+    if bad:
+        warn(f"{bad} line(s) could not be used and were answered with a stop")
+    return 2 if bad else 0
+
+
+if __name__ == "__main__":
+    import argparse
+    import sys
+
+    parser = argparse.ArgumentParser(prog="python -m fcca_mj.deploy", description="the robot runner: "
+                                     "measurements (JSON lines) in, velocity commands (JSON lines) out")
+    add_arguments(parser)
+    sys.exit(run_cli(parser.parse_args()))
