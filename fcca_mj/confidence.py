@@ -2,10 +2,10 @@
 
 Used by the tuning loop to choose among candidates by what their evaluation shows beyond chance
 (`fcca_mj.tune.selection_key`), and, through Newcombe's paired interval, by the sim-to-sim gate to
-tell whether its episodes can decide a success drop (`fcca_mj.sim2sim.judge`). Wilson rather than the normal approximation p +- z sqrt(p(1-p)/n):
-that one collapses to zero width at p = 0 or 1 and leaves [0, 1] near them, exactly where the
-success rates of a good policy sit (Brown, Cai, DasGupta 2001, "Interval estimation for a binomial
-proportion").
+tell whether its episodes can decide a success drop (`fcca_mj.sim2sim.judge`). Wilson rather than
+the normal approximation p +- z sqrt(p(1-p)/n): that one collapses to zero width at p = 0 or 1 and
+leaves [0, 1] near them, exactly where the success rates of a good policy sit (Brown, Cai, DasGupta
+2001, "Interval estimation for a binomial proportion").
 """
 
 from __future__ import annotations

@@ -28,7 +28,8 @@ from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from torch import nn
 
 from fcca_mj.actions import HEADING_ANGLES, HEADINGS, SPEED_FRACTIONS
-from fcca_mj.observe import ACTOR_INPUTS, AGENT_GOAL, AGENT_VELOCITY, GOAL_DISTANCE_FEATURE, NEAR_SCALE, OBSTACLE_VELOCITY
+from fcca_mj.observe import (ACTOR_INPUTS, AGENT_GOAL, AGENT_VELOCITY, GOAL_DISTANCE_FEATURE, NEAR_SCALE,
+                             OBSTACLE_VELOCITY)
 
 ENCODERS = ("lstm", "deepset", "mlp")
 CRITIC_INPUTS = ("global", "global+local")

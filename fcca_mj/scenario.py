@@ -81,7 +81,8 @@ class ScenarioConfig(BaseModel):
         if not 1 <= steps <= MAX_EPISODE_STEPS:
             raise ValueError(f"time_limit / dt must give 1 to {MAX_EPISODE_STEPS} decisions per episode, "
                              f"got {steps:.3g}")
-        if self.obstacle_radius_range is not None and not 0 < self.obstacle_radius_range[0] <= self.obstacle_radius_range[1]:
+        radii = self.obstacle_radius_range
+        if radii is not None and not 0 < radii[0] <= radii[1]:
             raise ValueError(f"obstacle_radius_range must be (low, high) with 0 < low <= high, got "
                              f"{self.obstacle_radius_range}")
         if self.obstacle_min_speed > self.obstacle_max_speed:

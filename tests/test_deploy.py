@@ -86,7 +86,8 @@ def test_bad_lines_are_answered_with_a_stop_and_named(shipped_onnx, tmp_path, ca
              json.dumps({"t": 0.1, "robots": [[-4.9, -5.0], None, [-4.9, -3.0]]}), ""]
     src = tmp_path / "in.jsonl"
     src.write_text("\n".join(lines) + "\n")
-    rc = main(["deploy", "--actor", str(shipped_onnx), "--goals", "4", "6", "6", "6", "5", "7.732", "--input", str(src)])
+    rc = main(["deploy", "--actor", str(shipped_onnx), "--goals", "4", "6", "6", "6", "5", "7.732",
+               "--input", str(src)])
     cap = capsys.readouterr()
     out = [json.loads(x) for x in cap.out.splitlines()]
     assert rc == 2 and [o["status"] for o in out] == ["ok", "bad_input", "bad_input", "bad_input", "lost"]

@@ -59,7 +59,7 @@ def test_cli_report_has_every_profile_and_a_verdict(tiny_policy, tmp_path):
     wheeled = rep["profiles"]["wheeled"]
     assert 0.0 <= wheeled["wheel_tracking_error"] < 1.0 and 0.0 <= wheeled["torque_saturation"] <= 1.0
     assert rep["profiles"]["arrival_stop"]["report"]["task_options"] == {"arrival_stop": True}
-    assert rep["verdict"] in ("PASS", "FAIL", "UNDECIDED") and rc == {"PASS": 0, "FAIL": 1, "UNDECIDED": 3}[rep["verdict"]]
+    assert rc == {"PASS": 0, "FAIL": 1, "UNDECIDED": 3}[rep["verdict"]]
 
 
 def test_broken_latency_fails_the_gate_and_few_episodes_cannot_pass_it(tmp_path, capsys):
@@ -85,9 +85,9 @@ def test_undecided_when_the_interval_reaches_across_the_limit():
     def status(both, ref_only, cand_only=0, neither=0):
         ref = [1] * (both + ref_only) + [0] * (cand_only + neither)
         cand = [1] * both + [0] * ref_only + [1] * cand_only + [0] * neither
-        episodes = lambda outcomes: [SimpleNamespace(success=bool(x), formation_error=0.2) for x in outcomes]  # noqa: E731
-        rate = lambda outcomes: {"success_rate": float(np.mean(outcomes)), "formation_error": 0.2}  # noqa: E731
-        return judge(rate(ref), rate(cand), Thresholds(), _paired(episodes(ref), episodes(cand)))[0]["status"]
+        paired = _paired(*([SimpleNamespace(success=bool(x), formation_error=0.2) for x in o] for o in (ref, cand)))
+        rates = [{"success_rate": float(np.mean(o)), "formation_error": 0.2} for o in (ref, cand)]
+        return judge(*rates, Thresholds(), paired)[0]["status"]
 
     assert status(9, 1) == "undecided"  # the reported case: 10 episodes, one lost
     assert status(50, 0) == "undecided"  # nothing lost, but 50 episodes cannot exclude a 7-point drop
