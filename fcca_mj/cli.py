@@ -466,7 +466,8 @@ def build_parser() -> argparse.ArgumentParser:
                                        "3 undecided")
     p.add_argument("--policy", required=True, help="policy.zip, a run directory or an exported .onnx")
     p.add_argument("--scenario", default=None, help="default: the policy's training scenario, else complex")
-    p.add_argument("--episodes", type=int, default=50)
+    p.add_argument("--episodes", type=int, default=100,
+                   help="paired episodes per run (about 100 are needed to decide a 5-point limit)")
     p.add_argument("--seed", type=int, default=0, help="evaluation seed")
     p.add_argument("--json", dest="json_out", default=None, help="write the sim2sim report here")
     p.add_argument("--perturb", nargs="*", default=None, metavar="KEY=VALUE",

@@ -386,7 +386,7 @@ def _profiles(names: Sequence[str] | None) -> list[Profile]:
     return [PROFILES[n] for n in dict.fromkeys(names)]
 
 
-def run_sim2sim(policy: str | Path | ActFn, cfg: ScenarioConfig, *, episodes: int = 50, seed: int = 0,
+def run_sim2sim(policy: str | Path | ActFn, cfg: ScenarioConfig, *, episodes: int = 100, seed: int = 0,
                 perturbation: Perturbation | None = None, thresholds: Thresholds | None = None, n_envs: int = 16,
                 progress: bool = True, name: str | None = None, out: str | Path | None = None,
                 profiles: Sequence[str] | None = None) -> dict:
