@@ -490,7 +490,7 @@ def format_report(report: dict) -> str:
     pert = {k: v for k, v in report["perturbation"].items() if v != getattr(Perturbation(), k)}
     rm = report["reference"]["metrics"]
     lines = [f"sim2sim {report['policy']} on {report['scenario']}: {report['episodes']} episodes, seed "
-             f"{report['seed']}, perturbation {pert or 'none'} (wheeled profile)",
+             f"{report['seed']}, perturbation {pert or 'none'}",
              f"  {'profile':<18} {'success %':>15} {'collision %':>15} {'timeout %':>15} {'formation f':>12}  verdict",
              f"  {'reference planar':<18} {pct(rm['success_rate']):>15} {pct(rm['collision_rate']):>15} "
              f"{pct(rm['timeout_rate']):>15} {rm['formation_error']:>12.4f}"]
