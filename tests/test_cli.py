@@ -13,7 +13,9 @@ from fcca_mj.cli import build_parser, main
 from fcca_mj.scenario import ScenarioConfig, ScenarioError, episode_seed, load_scenario
 
 ROOT = Path(__file__).resolve().parent.parent
-HEAVY = ("torch", "mujoco", "stable_baselines3", "gymnasium", "matplotlib")
+# gymnasium is not in the list: `import fcca_mj` registers fcca_mj/FCCA-v0 with it (about 0.5 s of import),
+# so that gymnasium.make works after importing the package; the env itself loads MuJoCo only when made
+HEAVY = ("torch", "mujoco", "stable_baselines3", "matplotlib")
 
 
 def _loaded_after(code: str) -> list[str]:

@@ -8,13 +8,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fcca_mj import ROOT
+from fcca_mj import REWARDS
 from fcca_mj.cli import main
 from fcca_mj.deploy import DeployInputError, FormationRunner, parse_measurement
 from fcca_mj.formation import assign_goals
 from fcca_mj.scenario import load_scenario
 
-SHIPPED = ROOT / "rewards" / "progress_safe" / "policy.zip"
+SHIPPED = REWARDS / "progress_safe" / "policy.zip"
 STARTS = np.array([[-5.0, -5.0], [-5.0, -4.0], [-5.0, -3.0]])  # the scenarios' start line
 ANCHOR = np.array([4.0, 6.0])
 
