@@ -10,8 +10,6 @@ from importlib.metadata import PackageNotFoundError, version
 from importlib.resources import files
 from pathlib import Path
 
-import gymnasium
-
 try:
     __version__ = version("fcca-mj")
 except PackageNotFoundError:  # a source checkout on sys.path that was never installed
@@ -38,5 +36,11 @@ def shipped(path: str | Path) -> Path:
 
 
 # registered here, by its import string, so that `import fcca_mj` is enough for gymnasium.make and
-# MuJoCo/torch load only when the env is made
-gymnasium.register(id="fcca_mj/FCCA-v0", entry_point="fcca_mj.env:FCCAEnv", max_episode_steps=None)
+# MuJoCo/torch load only when the env is made; the robot runner (fcca_mj.deploy) runs where only numpy
+# and onnxruntime are installed, so the package imports without gymnasium too
+try:
+    import gymnasium
+except ImportError:
+    gymnasium = None
+if gymnasium is not None:
+    gymnasium.register(id="fcca_mj/FCCA-v0", entry_point="fcca_mj.env:FCCAEnv", max_episode_steps=None)
