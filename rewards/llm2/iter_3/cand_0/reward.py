@@ -1,0 +1,135 @@
+"""Iteration 3: danger-gated progress (no reward for charging past threats), earlier/stronger
+anticipatory avoidance, formation relaxed while evading, cruise-speed progress cap."""
+
+PER_AGENT = True  # each agent's reward depends only on its own rows of obs
+
+SAFE_GAP = 1.5      # [m] surface gap below which proximity is penalised
+MISS_MARGIN = 1.0   # [m] predicted surface gap at closest approach below which a threat is penalised
+HORIZON = 4.0       # [s] look-ahead horizon for predicted encounters
+RADII_SUM = 0.6     # [m] robot radius + obstacle radius
+CRUISE_FRAC = 0.8   # progress is credited only up to this fraction of max speed
+PROGRESS_GATE = 0.8 # forward progress is scaled by (1 - PROGRESS_GATE * danger)
+FORMATION_GATE = 0.5  # formation penalty is scaled by (1 - FORMATION_GATE * danger)
+BIG = 1.0e3
+
+WEIGHTS = {
+    "progress": 6.0,     # per metre of progress toward own goal (<= 0.6 per step at cruise)
+    "goal": 50.0,        # once, when the whole team has arrived (last step)
+    "collision": 200.0,  # once, when this robot collides (episode ends)
+    "hazard": 5.0,       # per step inside the hazard gap
+    "proximity": 3.0,    # per step, quadratic in intrusion into SAFE_GAP
+    "threat": 4.0,       # per step, predicted near-miss within HORIZON, weighted by urgency
+    "formation": 1.5,    # per step, times formation error f (capped at 2), relaxed in danger
+}
+
+
+def clean(x, fill=0.0):
+    return np.nan_to_num(np.asarray(x, dtype=float), nan=fill, posinf=fill, neginf=fill)
+
+
+def scalar(x, fill):
+    v = float(np.nan_to_num(np.asarray(x, dtype=float), nan=fill, posinf=fill, neginf=fill))
+    return v
+
+
+def obstacle_mask(obs):
+    return np.asarray(obs.obstacles.mask, dtype=bool)
+
+
+def obstacle_gaps(obs):
+    d = np.nan_to_num(np.asarray(obs.obstacles.distance, dtype=float), nan=BIG, posinf=BIG, neginf=0.0)
+    return np.where(obstacle_mask(obs), d, BIG)
+
+
+def proximity_values(obs):
+    d = obstacle_gaps(obs)
+    hz = scalar(obs.hazard_distance, 0.2)
+    span = max(SAFE_GAP - hz, 1e-3)
+    x = np.clip((SAFE_GAP - d) / span, 0.0, 1.0)
+    return np.where(obstacle_mask(obs), x, 0.0)
+
+
+def threat_values(obs):
+    mask = obstacle_mask(obs)
+    p = clean(obs.obstacles.position)
+    vo = clean(obs.obstacles.velocity)
+    va = clean(obs.agent.velocity)
+    vrel = vo - va[:, None, :]                       # relative position evolves as p + vrel * t
+    vv = np.sum(vrel ** 2, axis=-1)
+    pv = np.sum(p * vrel, axis=-1)
+    approaching = pv < 0.0
+    t_star = np.clip(-pv / np.maximum(vv, 1e-6), 0.0, HORIZON)
+    closest = p + vrel * t_star[..., None]
+    miss_gap = np.sqrt(np.sum(closest ** 2, axis=-1)) - RADII_SUM
+    deficit = np.clip((MISS_MARGIN - miss_gap) / MISS_MARGIN, 0.0, 1.0)
+    urgency = 1.0 - t_star / HORIZON
+    val = np.where(mask & approaching, deficit * urgency, 0.0)
+    return np.nan_to_num(val, nan=0.0, posinf=0.0, neginf=0.0)
+
+
+def danger_level(obs):
+    thr = threat_values(obs)
+    prox = proximity_values(obs)
+    m1 = np.max(thr, axis=1, initial=0.0)
+    m2 = np.max(prox, axis=1, initial=0.0)
+    return np.clip(np.maximum(m1, m2), 0.0, 1.0)
+
+
+def reward_progress(obs):
+    vmax = scalar(obs.max_speed, 1.25)
+    dt = scalar(obs.dt, 0.1)
+    cap = max(CRUISE_FRAC * vmax * dt, 1e-3)
+    dp = clean(obs.previous.goal_distance) - clean(obs.agent.goal_distance)
+    dp = np.clip(dp, -1.0, cap)
+    gate = 1.0 - PROGRESS_GATE * danger_level(obs)
+    # only forward progress is gated: retreating always costs in full (no retreat/advance cycle to exploit)
+    return np.maximum(dp, 0.0) * gate + np.minimum(dp, 0.0)
+
+
+def reward_goal(obs):
+    return np.asarray(obs.events.all_reached).astype(float)
+
+
+def reward_collision(obs):
+    return -np.asarray(obs.events.collision).astype(float)
+
+
+def reward_hazard(obs):
+    return -np.asarray(obs.events.hazard).astype(float)
+
+
+def reward_proximity(obs):
+    x = proximity_values(obs)
+    return -np.minimum(np.sum(x ** 2, axis=1), 2.0)
+
+
+def reward_threat(obs):
+    val = threat_values(obs)
+    return -np.minimum(np.sum(val, axis=1), 2.0)
+
+
+def reward_formation(obs):
+    f = np.nan_to_num(np.asarray(obs.formation.error, dtype=float), nan=2.0, posinf=2.0, neginf=0.0)
+    relax = 1.0 - FORMATION_GATE * danger_level(obs)
+    return -np.clip(f, 0.0, 2.0) * relax
+
+
+TERMS = {
+    "progress": reward_progress,
+    "goal": reward_goal,
+    "collision": reward_collision,
+    "hazard": reward_hazard,
+    "proximity": reward_proximity,
+    "threat": reward_threat,
+    "formation": reward_formation,
+}
+
+
+def compute_reward(obs):
+    components = {}
+    for name, term in TERMS.items():
+        val = WEIGHTS[name] * np.asarray(term(obs), dtype=float)
+        components[name] = np.nan_to_num(val, nan=0.0, posinf=0.0, neginf=0.0)
+    reward = sum(components.values())
+    reward = np.nan_to_num(np.asarray(reward, dtype=float), nan=0.0, posinf=0.0, neginf=0.0)
+    return reward, components
