@@ -15,7 +15,7 @@ import numpy as np
 
 from fcca_mj.metrics import EpisodeMetrics, eval_report
 from fcca_mj.progress import progress_bar
-from fcca_mj.scenario import EVAL_SEED_STRIDE, ScenarioConfig, episode_seed  # noqa: F401 (re-exported)
+from fcca_mj.scenario import ScenarioConfig, episode_seed
 from fcca_mj.task import FCCATask
 
 # acts on the task's current state -> (E, N, 2) actions

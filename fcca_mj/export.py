@@ -54,7 +54,7 @@ def sample_observations(n_robots: int, n: int, seed: int = 0) -> dict[str, np.nd
 def rollout_observations(cfg, act, n_decisions: int = 60, n_envs: int = 2, seed: int = 0) -> dict[str, np.ndarray]:
     """Actor inputs visited by `act` in a short planar rollout of cfg (realistic correlations)."""
     from fcca_mj.deploy import flat_act
-    from fcca_mj.evaluate import episode_seed
+    from fcca_mj.scenario import episode_seed
     from fcca_mj.task import FCCATask
 
     task = FCCATask(cfg, "planar", n_envs=n_envs)

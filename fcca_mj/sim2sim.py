@@ -2,7 +2,7 @@
 
 The reference is the policy as trained: the `planar` tier with true observations.
 Each profile (`PROFILES`) is a candidate run of the same episodes
-(`evaluate.episode_seed(seed, k)`, k = 0..episodes-1), so the differences are
+(`scenario.episode_seed(seed, k)`, k = 0..episodes-1), so the differences are
 paired, episode by episode:
 
 * `wheeled`: the wheeled tier (240 Hz wheels, friction, torque limits) with the
@@ -44,9 +44,9 @@ import numpy as np
 
 from fcca_mj.confidence import paired_difference_interval
 from fcca_mj.deploy import ObsParams, VelocityEstimator, build_inputs, flat_act
-from fcca_mj.evaluate import episode_seed, run_episodes
+from fcca_mj.evaluate import run_episodes
 from fcca_mj.metrics import EpisodeMetrics, eval_report, git_revision
-from fcca_mj.scenario import ScenarioConfig, make_scenario
+from fcca_mj.scenario import ScenarioConfig, episode_seed, make_scenario
 from fcca_mj.task import FCCATask
 
 SCHEMA = "fcca-mj/sim2sim/v2"

@@ -260,7 +260,7 @@ def evaluate_with_components(scenario, tier: str, actor, label: str, seed: int, 
     """The evaluation protocol (episode k uses `episode_seed(seed, k)`, as `fcca_mj.evaluate.evaluate`) with the
     reward attached: one env per episode, in chunks of at most `chunk`, so the component statistics count each
     real agent-step exactly once (no idle slot replays a finished episode). Writes eval.json."""
-    from fcca_mj.evaluate import episode_seed
+    from fcca_mj.scenario import episode_seed
     from fcca_mj.metrics import eval_report
     from fcca_mj.task import FCCATask
 

@@ -4,8 +4,7 @@ import numpy as np
 import pytest
 
 from fcca_mj.deploy import ObsParams, build_inputs
-from fcca_mj.evaluate import episode_seed
-from fcca_mj.scenario import ScenarioError, load_scenario, make_scenario
+from fcca_mj.scenario import ScenarioError, episode_seed, load_scenario, make_scenario
 from fcca_mj.sim import make_sim
 from fcca_mj.task import FCCATask
 

@@ -11,8 +11,7 @@ import pytest
 from fcca_mj.cli import main
 from fcca_mj.deploy import (INPUT_NAMES, FormationRunner, ObsParams, OnnxActor, VelocityEstimator, body_twist,
                             build_inputs, clean_commands)
-from fcca_mj.evaluate import episode_seed
-from fcca_mj.scenario import load_scenario
+from fcca_mj.scenario import episode_seed, load_scenario
 from fcca_mj.task import FCCATask
 
 

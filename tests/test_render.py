@@ -12,9 +12,9 @@ import pytest
 
 from fcca_mj.baselines import make_controller
 from fcca_mj.cli import main
-from fcca_mj.evaluate import controller_actor, episode_seed
+from fcca_mj.evaluate import controller_actor
 from fcca_mj.render import RenderError, SceneRenderer, gl_backend, render_episode
-from fcca_mj.scenario import load_scenario
+from fcca_mj.scenario import episode_seed, load_scenario
 from fcca_mj.task import FCCATask
 
 W, H = 160, 120

@@ -9,9 +9,9 @@ import pytest
 
 from fcca_mj.cli import main
 from fcca_mj.deploy import INPUT_NAMES, METADATA_KEY, ObsParams
-from fcca_mj.evaluate import episode_seed, policy_actor
+from fcca_mj.evaluate import policy_actor
 from fcca_mj.observe import NEAR_SCALE
-from fcca_mj.scenario import load_scenario
+from fcca_mj.scenario import episode_seed, load_scenario
 from fcca_mj.sim2sim import (PROFILES, MeasuredActor, Perturbation, Sim2SimError, Thresholds, _paired, apply_physics,
                              judge, load_actor, run_sim2sim)
 from fcca_mj.task import FCCATask
