@@ -41,6 +41,6 @@ def shipped(path: str | Path) -> Path:
 try:
     import gymnasium
 except ImportError:
-    gymnasium = None
-if gymnasium is not None:
+    pass
+else:
     gymnasium.register(id="fcca_mj/FCCA-v0", entry_point="fcca_mj.env:FCCAEnv", max_episode_steps=None)
