@@ -16,17 +16,16 @@ import shutil
 import time
 import traceback
 from pathlib import Path
-from typing import Literal
 
 import numpy as np
 import torch
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 from stable_baselines3 import PPO
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList
 from stable_baselines3.common.vec_env import VecNormalize
 from tqdm import tqdm
 
-from fcca_mj import REWARDS, shipped
+from fcca_mj import shipped
+from fcca_mj.config import TrainConfig, TrainError, make_config  # noqa: F401 (make_config: re-exported)
 from fcca_mj.env import FCCAVecEnv
 from fcca_mj.evaluate import evaluate, policy_actor, write_json_atomic
 from fcca_mj.policy import CTDEPolicy
@@ -35,99 +34,6 @@ from fcca_mj.run_lock import RunLock
 from fcca_mj.run_state import StatusHeartbeat, check_start, write_status
 from fcca_mj.scenario import load_scenario
 from fcca_mj.task import RewardFailure
-
-DEFAULT_REWARD = "human"
-
-
-class TrainConfig(BaseModel):
-    """Everything that defines a training run. Unknown keys are an error."""
-
-    model_config = ConfigDict(extra="forbid")
-
-    reward: str = Field(str(REWARDS / DEFAULT_REWARD), description="reward directory or reward.py")
-    scenario: str = "complex"
-    tier: Literal["planar", "wheeled"] = "planar"
-    total_steps: int = Field(1_000_000, gt=0, description="hard budget in environment (team) steps")
-    seed: int = 0
-    n_envs: int = Field(16, gt=0)
-    n_steps: int = Field(128, gt=0, description="rollout length per env slot")
-    batch_size: int = Field(1024, gt=0)
-    n_epochs: int = Field(5, gt=0, description="PPO epochs per update (the paper used 15: three times the compute "
-                          "per step, and no faster learning measured here)")
-    learning_rate: float = Field(5e-4, gt=0)
-    gamma: float = Field(0.99, gt=0, le=1)
-    gae_lambda: float = Field(0.95, gt=0, le=1)
-    clip_range: float = Field(0.2, gt=0)
-    ent_coef: float = Field(0.0, ge=0)
-    max_grad_norm: float = Field(0.5, gt=0)
-    target_kl: float | None = Field(None, gt=0, description="stop an update's epochs early once the approximate KL "
-                                    "to the rollout policy exceeds 1.5 x this (SB3); keeps fine-tuning near a warm start")
-    encoder: Literal["lstm", "deepset", "mlp"] = Field(
-        "deepset", description="obstacle encoder of the actor: 'lstm' is the paper's (several times slower to update)")
-    critic_input: Literal["global", "global+local"] = Field(
-        "global+local", description="what the value network reads: the global state (the paper's CTDE critic), or the "
-        "global state plus the agent's local view (MAPPO's agent-specific state; the actor is the same either way)")
-    obstacle_context: bool = Field(False, description="the obstacle encoder sees, with every obstacle, the agent's own "
-                                   "goal and velocity and the obstacle's velocity relative to it (see ActorEncoder)")
-    hidden: int = Field(128, gt=0, description="width of the actor's layers (the paper's 128)")
-    bounded_mean: bool = Field(False, description="tanh on the policy's mean action, so it cannot drift past the "
-                               "env's [-1, 1] clip where every sample becomes the same action (see CTDEPolicy)")
-    log_std_init: float = Field(-0.5, description="initial log std of the Gaussian policy (SB3's default is 0: "
-                                "std 1 of the unit action, which makes the robots bump into each other at the start)")
-    team_reward: float = Field(0.5, ge=0, le=1, description="weight of the team mean in each agent's reward")
-    end_on_collision: bool = Field(True, description="training episodes end at the first collision (evaluation "
-                                   "always ends them: success needs no collision either way)")
-    end_on_success: bool = Field(True, description="training episodes end when the team has arrived; false: they go "
-                                 "on to the time limit, so a reward paid while the team is at its goals is paid on "
-                                 "every step it stays there (evaluation always ends at success)")
-    eval_every: int = Field(50_000, gt=0, description="environment steps between evaluations")
-    eval_episodes: int = Field(20, gt=0)
-    patience: int = Field(6, gt=0, description="evaluations without progress before stopping")
-    min_delta: float = Field(0.01, ge=0, description="eval success gain that counts as progress")
-    loss_tolerance: float = Field(0.1, ge=0, description="relative policy-loss change that counts as converged")
-    final_eval_episodes: int = Field(100, gt=0)
-    final_policy: Literal["last", "best"] = Field(
-        "last", description="the policy the run keeps: the last one, or the checkpoint with the highest evaluation "
-        "success (the latest of equals), as SB3's EvalCallback keeps best_model")
-    init_from: str | None = Field(None, description="run directory or policy.zip to warm-start from")
-    freeze_actor_steps: int = Field(0, ge=0, description="env steps during which only the critic learns: after a "
-                                    "warm start (e.g. behaviour cloning) a fresh critic's noisy advantages would "
-                                    "otherwise undo the copied actor")
-    torch_threads: int = Field(1, gt=0)
-    action_space: Literal["continuous", "discrete"] = Field(
-        "continuous", description="'continuous': a velocity in the unit box; 'discrete': the paper's 18 headings x "
-        "5 speeds (0.2-1.0 of max speed, no standing still away from the goal; a robot inside the goal tolerance "
-        "stops), as the authors' MAPPO trains")
-    curriculum: Literal["none", "obstacles", "distance"] = Field(
-        "distance", description="ease training episodes and harden them as training succeeds (see Curriculum): "
-        "'obstacles' activates the scenario's obstacles one by one, 'distance' starts the team on its goals and "
-        "moves the start out to the scenario's in tenths; evaluation always uses the full scenario")
-    curriculum_threshold: float = Field(0.7, gt=0, le=1, description="training success rate, over the last "
-                                        "curriculum_window episodes at the current level, that moves to the next")
-    curriculum_window: int = Field(100, gt=0, description="training episodes that judge a curriculum level")
-    curriculum_steps: int = Field(500_000, gt=0, description="env steps by which the last level is reached whatever "
-                                  "the success (a linear ramp that bounds the gated one from below)")
-
-    @field_validator("reward")
-    @classmethod
-    def _shipped_reward(cls, v: str) -> str:
-        return str(shipped(v))  # a shipped name (rewards/human, human) works from any directory
-
-
-class TrainError(ValueError):
-    """Bad training input; the message names the field and the fix."""
-
-
-def make_config(**kwargs) -> TrainConfig:
-    try:
-        return TrainConfig(**kwargs)
-    except ValidationError as err:
-        msgs = []
-        for e in err.errors():
-            field = ".".join(str(x) for x in e["loc"])
-            msgs.append(f"train config: unknown key {field!r}" if e["type"] == "extra_forbidden"
-                        else f"train config: field {field!r}: {e['msg']}")
-        raise TrainError("\n".join(msgs)) from None
 
 
 def load_reward_fn(path: str):

@@ -51,107 +51,26 @@ import json
 import math
 import multiprocessing
 import os
-import re
 import shutil
 import time
 import traceback
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
-from typing import Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, ValidationInfo, field_validator
 
 from fcca_mj import shipped
+from fcca_mj.config import TuneConfig, TuneError, make_tune_config
 from fcca_mj.evaluate import policy_actor, write_json_atomic
 from fcca_mj.run_lock import RunLock
 from fcca_mj.train import TrainError, copy_policy, load_policy, make_config, train
 
 RUN_SCHEMA = "fcca-mj/tune-run/v1"
 ITERATION_SCHEMA = "fcca-mj/tune-iteration/v1"
-DESIGNER_NAMES = ("scripted", "anthropic", "openai", "replay", "manual")
-# keys of TrainConfig that the loop sets itself (not allowed in train_overrides)
-LOOP_KEYS = frozenset({"reward", "scenario", "tier", "total_steps", "seed", "init_from"})
-_RUN_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]*$")
 
 
-class TuneError(ValueError):
-    """Bad tuning input or a run that cannot go on; the message says what to do."""
-
-
-# --- 1. config ---------------------------------------------------------------------------------------------
-class TuneConfig(BaseModel):
-    """One tuning run. Unknown keys are an error. Stored in run.json; `--resume` reads it back."""
-
-    model_config = ConfigDict(extra="forbid")
-
-    run: str = Field(..., description="run name: runs/tune/<run>/ and runs/train/<run>/")
-    designer: Literal["scripted", "anthropic", "openai", "replay", "manual"] = "scripted"
-    model: str | None = Field(None, description="LLM model name (anthropic, openai; default from FCCA_MODEL), or "
-                              "manual: a free-text label of the chat LLM the replies come from")
-    base_url: str | None = Field(None, description="API base URL (openai: e.g. a local vLLM server)")
-    replay_from: str | None = Field(None, description="replay designer: the stored run directory")
-    max_attempts: int = Field(3, gt=0, description="design attempts per candidate (errors are fed back)")
-    timeout: float = Field(300.0, gt=0, description="LLM client timeout per request [s] (anthropic, openai)")
-    iterations: int = Field(5, gt=0, description="total iterations, Algorithm 1 and 2 together")
-    candidates: int = Field(1, gt=0, description="K reward candidates per iteration")
-    total_steps: int = Field(1_000_000, gt=0, description="environment-step budget per candidate")
-    eta: float = Field(0.8, ge=0, le=1, description="Algorithm 1 ends once success_rate >= eta")
-    init_iterations: int = Field(3, ge=0, description="at most this many Algorithm 1 iterations")
-    init_scenario: str = "simple"
-    scenario: str = "complex"
-    train_scenario: str | None = Field(
-        None, description="scenario the Algorithm 2 iterations train on (default: scenario); evaluation, selection "
-        "and the metrics fed back always use scenario, e.g. train among more obstacles than the task has")
-    start_reward: str | None = Field(None, description="reward dir/file used as iteration 0 instead of a design")
-    start_policy: str | None = Field(None, description="policy (run dir or policy.zip) iteration 0 trains from, "
-                                      "e.g. an `fcca-mj imitate` clone; later iterations start from the last chosen one")
-    warm_start_min_success: float = Field(
-        0.05, ge=0, le=1, description="an iteration warm-starts from the last chosen version only if its "
-        "success_rate reached this (default: one success in 20 episodes), else it trains from start_policy "
-        "(or from scratch); 0: always, as Algorithm 2 is written")
-    tier: Literal["planar", "wheeled"] = "planar"
-    seed: int = Field(0, description="training seed of iteration k is seed + k; evaluation seed is seed")
-    eval_episodes: int = Field(20, gt=0)
-    backend: Literal["local", "ray"] = "local"
-    workers: int | None = Field(None, gt=0, description="parallel candidates (local); default: CPU count")
-    runs_root: str | None = Field(None, description="training run dirs (default $FCCA_RUNS_DIR or runs/train)")
-    train_overrides: dict = Field(default_factory=dict, description="extra TrainConfig fields (n_envs, ...)")
-    warm_train_overrides: dict = Field(
-        default_factory=dict, description="TrainConfig fields for the iterations that warm-start from the last "
-        "chosen version, over train_overrides: e.g. a lower learning_rate to fine-tune rather than retrain")
-
-    @field_validator("run")
-    @classmethod
-    def _run_name(cls, v: str) -> str:
-        if not _RUN_NAME.match(v):
-            raise ValueError(f"run name {v!r}: use letters, digits, '.', '_' or '-' (it names a directory)")
-        return v
-
-    @field_validator("train_overrides", "warm_train_overrides")
-    @classmethod
-    def _overrides(cls, v: dict, info: ValidationInfo) -> dict:
-        clash = sorted(LOOP_KEYS & v.keys())
-        if clash:
-            raise ValueError(f"{info.field_name} may not set {', '.join(clash)}: the tuning loop sets them "
-                             "(use the tune options instead)")
-        try:
-            make_config(**v)
-        except TrainError as err:
-            raise ValueError(str(err)) from None
-        return dict(v)
-
-
-def make_tune_config(**kwargs) -> TuneConfig:
-    try:
-        return TuneConfig(**kwargs)
-    except ValidationError as err:
-        msgs = []
-        for e in err.errors():
-            field = ".".join(str(x) for x in e["loc"]) or "config"
-            msgs.append(f"tune config: unknown key {field!r}" if e["type"] == "extra_forbidden"
-                        else f"tune config: field {field!r}: {e['msg'].removeprefix('Value error, ')}")
-        raise TuneError("\n".join(msgs)) from None
+# --- 1. config: TuneConfig and make_tune_config live in fcca_mj.config (the CLI builds its options from them
+# without importing torch); imported above and re-exported from here
 
 
 # run products go under runs/ in the current directory, never into the package or the source tree
