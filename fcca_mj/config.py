@@ -29,7 +29,7 @@ class TrainConfig(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
     reward: str = Field(str(REWARDS / DEFAULT_REWARD),
-                        description="reward directory, reward.py or a shipped reward's name (e.g. rewards/goal_only)")
+                        description="reward directory, reward.py or a shipped reward's name, e.g. rewards/goal_only")
     scenario: str = Field("complex", description=SCENARIO_DESCRIPTION)
     tier: Literal["planar", "wheeled"] = Field("planar", description=TIER_DESCRIPTION)
     total_steps: int = Field(1_000_000, gt=0, description="hard budget in environment (team) steps; PPO collects "
