@@ -7,7 +7,9 @@ import json
 import sys
 from pathlib import Path
 
-from fcca_mj import REWARDS, __version__, shipped
+from fcca_mj import __version__
+from fcca_mj.cli_options import add_model_options, given, option_of
+from fcca_mj.config import TrainConfig, TrainError, TuneConfig, make_config
 
 
 class CLIError(Exception):
@@ -117,21 +119,33 @@ def _parse_sets(items: list[str] | None, flag: str = "--set") -> dict:
     return out
 
 
-def cmd_train(args) -> int:
-    from fcca_mj.train import make_config, train
+# every TrainConfig field is a `train` option; `--set KEY=VALUE` sets the same fields (scripts and docs use it)
+TRAIN_FIELDS = tuple(TrainConfig.model_fields)
+# `imitate`: the fields that shape the clone's data and network as options, the rest through --set
+IMITATE_FIELDS = ("scenario", "tier", "seed", "n_envs", "encoder")
 
-    kwargs = {k: v for k, v in dict(reward=args.reward, scenario=args.scenario, tier=args.tier,
-                                     total_steps=args.total_steps, seed=args.seed, n_envs=args.n_envs,
-                                     init_from=args.init_from, encoder=args.encoder).items() if v is not None}
+
+def _config_kwargs(args, fields: tuple[str, ...]) -> dict:
+    """The TrainConfig fields of the command line, from their options and --set; one field set both ways is
+    refused rather than one of the two values silently winning."""
+    options, sets = given(args, fields), _parse_sets(args.set)
+    both = sorted(options.keys() & sets.keys())
+    if both:
+        raise CLIError(f"{option_of(both[0])} and --set {both[0]}=... both set {both[0]}; give one of them")
+    return {**options, **sets}
+
+
+def cmd_train(args) -> int:
+    from fcca_mj.train import train
+
     if args.total_steps is not None:
         _positive("total-steps", args.total_steps)
-    kwargs.update(_parse_sets(args.set))
-    reward = shipped(kwargs.get("reward", REWARDS / "human"))
+    cfg = make_config(**_config_kwargs(args, TRAIN_FIELDS))
+    reward = Path(cfg.reward)
     if not (reward / "reward.py").exists() and not (reward.suffix == ".py" and reward.exists()):
         raise CLIError(f"--reward {reward}: no reward.py there; give a directory holding reward.py, a .py file "
                        f"or a shipped reward's name (e.g. rewards/human)")
-    _scenario(kwargs.get("scenario", "complex"))
-    cfg = make_config(**kwargs)
+    _scenario(cfg.scenario)
     out = Path(args.out) if args.out else Path("runs") / f"{Path(cfg.reward).name}_{cfg.scenario}_s{cfg.seed}"
     status = train(cfg, out, resume=args.resume, progress=not args.quiet, overwrite=args.overwrite)
     print(json.dumps({k: v for k, v in status.items() if k != "traceback"}, indent=2))
@@ -145,15 +159,11 @@ def cmd_train(args) -> int:
 # -- imitate ------------------------------------------------------------------------------------------
 def cmd_imitate(args) -> int:
     from fcca_mj.imitate import imitate
-    from fcca_mj.train import make_config
 
     for name in ("rounds", "steps-per-round", "epochs"):
         _positive(name, getattr(args, name.replace("-", "_")))
-    _scenario(args.scenario)
-    kwargs = {k: v for k, v in dict(scenario=args.scenario, tier=args.tier, seed=args.seed, n_envs=args.n_envs,
-                                     encoder=args.encoder).items() if v is not None}
-    kwargs.update(_parse_sets(args.set))
-    cfg = make_config(**kwargs)
+    cfg = make_config(**_config_kwargs(args, IMITATE_FIELDS))
+    _scenario(cfg.scenario)
     out = Path(args.out) if args.out else Path("runs") / f"bc_{args.controller}_{cfg.scenario}_s{cfg.seed}"
     try:
         summary = imitate(cfg, out, controller=args.controller, margin=args.margin, rounds=args.rounds,
@@ -196,10 +206,8 @@ def cmd_scenario_show(args) -> int:
 
 
 # -- tune / report ------------------------------------------------------------------------------------
-TUNE_OPTIONS = ("run", "designer", "model", "base_url", "replay_from", "max_attempts", "timeout", "iterations", "candidates",
-                "total_steps", "eta", "init_iterations", "init_scenario", "scenario", "train_scenario", "start_reward",
-                "start_policy", "warm_start_min_success", "tier", "seed", "eval_episodes", "backend", "workers",
-                "runs_root")
+# every TuneConfig field is a `tune` option but the two override dicts, which --train/--warm-train KEY=VALUE fill
+TUNE_FIELDS = tuple(name for name in TuneConfig.model_fields if name not in ("train_overrides", "warm_train_overrides"))
 
 
 EXIT_WAITING = 3  # `tune --designer manual`: a request is written out and waits for its reply
@@ -209,7 +217,7 @@ def cmd_tune(args) -> int:
     from fcca_mj.designers import DesignerError
     from fcca_mj.tune import TuneError, make_tune_config, resume_config, tune
 
-    options = {name: getattr(args, name) for name in TUNE_OPTIONS}
+    options = {name: getattr(args, name) for name in TUNE_FIELDS}
     # None where the flag is not given
     options["train_overrides"] = _parse_sets(args.train, flag="--train") or None
     options["warm_train_overrides"] = _parse_sets(args.warm_train, flag="--warm-train") or None
@@ -371,39 +379,30 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_eval)
 
     p = sub.add_parser("train", help="train the shared PPO policy on a reward file")
-    p.add_argument("--reward", default=None, help="reward directory or reward.py (default: rewards/human)")
-    p.add_argument("--scenario", default=None, help="default: complex")
-    p.add_argument("--tier", default=None, choices=["planar", "wheeled"], help=TIER_HELP)
-    p.add_argument("--total-steps", type=int, default=None,
-                   help="environment-step budget; PPO collects whole rollouts, so it is rounded up to a multiple "
-                        "of n_steps x n_envs (default 128 x 16 = 2048)")
-    p.add_argument("--seed", type=int, default=None)
-    p.add_argument("--n-envs", type=int, default=None)
-    p.add_argument("--encoder", default=None, choices=["lstm", "deepset", "mlp"])
     p.add_argument("--out", default=None, help="run directory (default: runs/<reward>_<scenario>_s<seed>)")
-    p.add_argument("--init-from", default=None, help="warm-start from this run or policy.zip")
     p.add_argument("--resume", action="store_true", help="continue an interrupted or killed run in --out from "
                    "its last checkpoint")
     p.add_argument("--overwrite", action="store_true", help="replace the run in --out (finished, failed or "
                    "killed): its files are removed first, other files there stay")
     p.add_argument("--set", action="append", metavar="KEY=VALUE",
-                   help="any other training setting (see fcca_mj.train.TrainConfig), e.g. --set n_epochs=5")
-    p.add_argument("--quiet", action="store_true")
+                   help="a training setting by its field name, the same as its option below: --set n_epochs=5 "
+                        "is --n-epochs 5 (VALUE is read as JSON where it parses); repeatable")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_model_options(p.add_argument_group("training settings (fcca_mj.train.TrainConfig)"), TrainConfig,
+                      TRAIN_FIELDS)
     p.set_defaults(func=cmd_train)
 
     p = sub.add_parser("imitate", help="behaviour cloning (DAgger) of a classic controller: a warm start for train")
     p.add_argument("--controller", default="orca-f", choices=["orca-f", "apf", "scripted"])
     p.add_argument("--margin", type=float, default=0.1, help="ORCA-F safety margin [m]")
-    p.add_argument("--scenario", default="complex")
-    p.add_argument("--tier", default=None, choices=["planar", "wheeled"], help=TIER_HELP)
-    p.add_argument("--seed", type=int, default=None)
-    p.add_argument("--n-envs", type=int, default=None)
-    p.add_argument("--encoder", default=None, choices=["lstm", "deepset", "mlp"])
+    add_model_options(p, TrainConfig, IMITATE_FIELDS)
     p.add_argument("--rounds", type=int, default=6, help="DAgger rounds (round 0: the teacher drives)")
     p.add_argument("--steps-per-round", type=int, default=1500, help="team steps per env slot and round")
     p.add_argument("--epochs", type=int, default=10, help="passes over the data after each round")
     p.add_argument("--out", default=None, help="output directory (default: runs/bc_<controller>_<scenario>_s<seed>)")
-    p.add_argument("--set", action="append", metavar="KEY=VALUE", help="network/training setting (TrainConfig)")
+    p.add_argument("--set", action="append", metavar="KEY=VALUE",
+                   help="any other training setting by its field name, as `fcca-mj train --help` lists them, "
+                        "e.g. --set hidden=64; repeatable")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=cmd_imitate)
 
@@ -411,44 +410,14 @@ def build_parser() -> argparse.ArgumentParser:
                        epilog=f"exit status: 0 done; 2 bad input or a run that cannot go on; {EXIT_WAITING} waiting "
                               "(--designer manual): the requests are written out as prompt.md, save each reply "
                               "beside it as response.md and continue with --resume (docs/tuning.md)")
-    p.add_argument("--designer", default=None, choices=["scripted", "anthropic", "openai", "replay", "manual"],
-                   help="who writes the rewards (default: scripted, the offline non-LLM baseline; manual: you "
-                        "paste each prompt into a chat LLM and save its reply)")
-    p.add_argument("--run", default=None, help="run name: runs/tune/<run>/ (and runs/train/<run>/ for training dirs)")
-    p.add_argument("--iterations", type=int, default=None, help="total iterations, both phases (default 5)")
-    p.add_argument("--candidates", type=int, default=None, help="K reward candidates per iteration (default 1)")
-    p.add_argument("--total-steps", type=int, default=None, help="environment-step budget per candidate")
-    p.add_argument("--model", default=None, help="LLM model (default: $FCCA_MODEL or the designer's default); "
-                                                  "manual: a free-text label of the chat LLM, stored in run.json")
-    p.add_argument("--base-url", default=None, help="API base URL (openai: e.g. http://localhost:8000/v1)")
-    p.add_argument("--replay-from", default=None, help="replay designer: a stored run directory")
-    p.add_argument("--max-attempts", type=int, default=None, help="design attempts per candidate (default 3)")
-    p.add_argument("--timeout", type=float, default=None,
-                   help="LLM client timeout per request in seconds (anthropic, openai; default 300)")
-    p.add_argument("--eta", type=float, default=None, help="Algorithm 1 success threshold (default 0.8)")
-    p.add_argument("--init-iterations", type=int, default=None, help="at most this many Algorithm 1 iterations")
-    p.add_argument("--init-scenario", default=None, help="Algorithm 1 scenario (default simple)")
-    p.add_argument("--scenario", default=None, help="Algorithm 2 scenario (default complex)")
-    p.add_argument("--train-scenario", default=None,
-                   help="Algorithm 2 trains on this scenario, evaluates on --scenario (default: --scenario)")
-    p.add_argument("--start-reward", default=None, help="reward dir/file used as iteration 0 (e.g. rewards/goal_only)")
-    p.add_argument("--start-policy", default=None,
-                   help="policy iteration 0 trains from (e.g. an `fcca-mj imitate` clone; default: from scratch)")
-    p.add_argument("--warm-start-min-success", type=float, default=None, metavar="S",
-                   help="warm-start from the last chosen version only if its success >= S, else from "
-                        "--start-policy or scratch (default 0.05; 0: always, as Algorithm 2 is written)")
-    p.add_argument("--tier", default=None, choices=["planar", "wheeled"], help=TIER_HELP)
-    p.add_argument("--seed", type=int, default=None)
-    p.add_argument("--eval-episodes", type=int, default=None, help="evaluation episodes per candidate (default 20)")
-    p.add_argument("--backend", default=None, choices=["local", "ray"], help="local processes or a Ray cluster")
-    p.add_argument("--workers", type=int, default=None, help="parallel local candidates (default: CPU count)")
+    add_model_options(p, TuneConfig, TUNE_FIELDS)
     p.add_argument("--train", action="append", default=None, metavar="KEY=VALUE",
-                   help="a training override (TrainConfig field), e.g. --train n_envs=4; repeatable")
+                   help="a training override by its field name, as `fcca-mj train --help` lists them (all but "
+                        "the ones the loop sets), e.g. --train n_envs=4; repeatable")
     p.add_argument("--warm-train", action="append", default=None, metavar="KEY=VALUE",
                    help="an override for the iterations that warm-start from the last chosen version, over --train, "
                         "e.g. --warm-train learning_rate=1e-4; repeatable")
     p.add_argument("--root", default=None, help="where <run>/ is written (default: $FCCA_REWARDS_DIR or runs/tune)")
-    p.add_argument("--runs-root", default=None, help="training runs root (default: $FCCA_RUNS_DIR or runs/train)")
     p.add_argument("--resume", default=None, metavar="RUN_DIR", help="continue a stopped run where it stopped "
                    "(e.g. runs/tune/<run>)")
     p.set_defaults(func=cmd_tune)
@@ -535,14 +504,14 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 # exceptions that mean bad input, by module; looked up only in modules already imported (one that was
-# never imported raised nothing), so that `--help` and light commands do not import torch for TrainError
-USER_ERRORS = {"fcca_mj.scenario": "ScenarioError", "fcca_mj.train": "TrainError",
-               "fcca_mj.reward_api": "RewardRejected"}
+# never imported raised nothing), so that `--help` and light commands do not import them (TrainError lives
+# in fcca_mj.config, which the parser imports anyway)
+USER_ERRORS = {"fcca_mj.scenario": "ScenarioError", "fcca_mj.reward_api": "RewardRejected"}
 
 
 def _user_errors() -> tuple[type[BaseException], ...]:
     loaded = [getattr(sys.modules[m], name) for m, name in USER_ERRORS.items() if m in sys.modules]
-    return (CLIError, FileNotFoundError, *loaded)
+    return (CLIError, FileNotFoundError, TrainError, *loaded)
 
 
 def main(argv: list[str] | None = None) -> int:

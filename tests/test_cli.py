@@ -1,6 +1,7 @@
 """One meaning per flag: --seed/--episode pick the same episode everywhere; light commands import light modules."""
 
 import json
+import re
 import subprocess
 import sys
 import textwrap
@@ -9,7 +10,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from fcca_mj import REWARDS
 from fcca_mj.cli import build_parser, main
+from fcca_mj.config import TrainConfig, TuneConfig
 from fcca_mj.scenario import ScenarioConfig, ScenarioError, episode_seed, load_scenario
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -31,7 +34,7 @@ def test_importing_the_cli_and_help_load_no_heavy_module():
     loaded = _loaded_after("""
         import contextlib, io
         from fcca_mj.cli import main
-        for argv in (["--help"], ["render", "--help"], ["train", "--help"]):
+        for argv in (["--help"], ["render", "--help"], ["train", "--help"], ["tune", "--help"]):
             with contextlib.redirect_stdout(io.StringIO()):
                 try:
                     main(argv)
@@ -115,3 +118,71 @@ def test_episode_seed_refuses_indices_that_alias_other_seeds():
         episode_seed(0, 1_000_003)
     with pytest.raises(ScenarioError, match="episode index"):
         episode_seed(1, -1)
+
+
+# the config fields each command has an option for: train all of TrainConfig, tune all of TuneConfig but the two
+# override dicts (--train and --warm-train KEY=VALUE fill those)
+EXPOSED = {"train": (TrainConfig, set(TrainConfig.model_fields)),
+           "tune": (TuneConfig, set(TuneConfig.model_fields) - {"train_overrides", "warm_train_overrides"})}
+
+
+def _help(capsys, command: str) -> str:
+    """`fcca-mj <command> --help` with all whitespace removed, so that line wrapping does not matter."""
+    with pytest.raises(SystemExit):
+        main([command, "--help"])
+    return "".join(capsys.readouterr().out.split())
+
+
+def _default_text(name: str, field) -> str | None:
+    if field.is_required() or field.default is None:
+        return None
+    if name == "reward":  # the shipped copy, by the name that finds it from any directory
+        assert field.default == str(REWARDS / "human")
+        return "rewards/human"
+    return str(field.default).lower() if isinstance(field.default, bool) else str(field.default)
+
+
+@pytest.mark.parametrize("command", sorted(EXPOSED))
+def test_help_shows_every_config_option_with_its_default_once(capsys, command):
+    model, exposed = EXPOSED[command]
+    text = _help(capsys, command)
+    for name in sorted(exposed):
+        field = model.model_fields[name]
+        assert field.description, f"{model.__name__}.{name} has no description for its --help"
+        shown = _default_text(name, field)
+        said = field.description.count("default:")
+        if shown is None:  # None or required: the description says what leaving it out means
+            assert said == (0 if field.is_required() else 1), (name, field.description)
+            entry = "".join(field.description.split())
+        else:
+            assert said == 0, f"{name}: the default is shown once, by the option, not in its description"
+            entry = "".join(f"{field.description} (default: {shown})".split())
+        flag = "--" + name.replace("_", "-")
+        assert re.search(re.escape(flag) + ".{0,60}?" + re.escape(entry), text), (command, name, entry)
+
+
+def test_train_options_and_set_reach_the_config(tmp_path, monkeypatch):
+    seen = []
+    monkeypatch.setattr("fcca_mj.train.train", lambda cfg, out, **kw: seen.append(cfg) or {"state": "finished"})
+    argv = ["train", "--reward", str(REWARDS / "goal_only"), "--scenario", "open", "--total-steps", "4096",
+            "--seed", "3", "--n-epochs", "3", "--learning-rate", "1e-4", "--target-kl", "0.02", "--no-end-on-collision",
+            "--bounded-mean", "--critic-input", "global", "--set", "hidden=64", "--set", "curriculum=none",
+            "--out", str(tmp_path / "run"), "--quiet"]
+    assert main(argv) == 0
+    given = {"reward": str(REWARDS / "goal_only"), "scenario": "open", "total_steps": 4096, "seed": 3, "n_epochs": 3,
+             "learning_rate": 1e-4, "target_kl": 0.02, "end_on_collision": False, "bounded_mean": True,
+             "critic_input": "global", "hidden": 64, "curriculum": "none"}
+    assert seen[0].model_dump() == {**TrainConfig().model_dump(), **given}  # the rest keep the config's defaults
+
+
+def test_tune_options_reach_the_config(tmp_path, monkeypatch):
+    seen = []
+    monkeypatch.setattr("fcca_mj.tune.tune", lambda cfg, **kw: seen.append(cfg) or {"state": "finished"})
+    argv = ["tune", "--run", "demo", "--designer", "manual", "--model", "my chat", "--candidates", "2", "--eta", "0.5",
+            "--train-scenario", "dense", "--workers", "2", "--warm-start-min-success", "0", "--train", "n_envs=4",
+            "--warm-train", "learning_rate=1e-4", "--root", str(tmp_path)]
+    assert main(argv) == 0
+    given = {"run": "demo", "designer": "manual", "model": "my chat", "candidates": 2, "eta": 0.5,
+             "train_scenario": "dense", "workers": 2, "warm_start_min_success": 0.0,
+             "train_overrides": {"n_envs": 4}, "warm_train_overrides": {"learning_rate": 1e-4}}
+    assert seen[0].model_dump() == {**TuneConfig(run="demo").model_dump(), **given}

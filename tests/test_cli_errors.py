@@ -70,3 +70,16 @@ def test_a_binary_reward_file_is_one_line(tmp_path, capsys):
     code, err = _run(capsys, "train", "--reward", str(tmp_path), "--scenario", "open", "--out",
                      str(tmp_path / "run"), "--quiet")
     assert code == 2 and "not UTF-8 text" in err and not (tmp_path / "run").exists()
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["train", "--n-epochs", "0"], "train config: field 'n_epochs': Input should be greater than 0"),
+    (["train", "--set", "epochs=3"], "train config: unknown key 'epochs'"),
+    (["train", "--n-envs", "4", "--set", "n_envs=8"], "--n-envs and --set n_envs=... both set n_envs"),
+    (["tune", "--run", "x", "--eta", "2"], "tune config: field 'eta': Input should be less than or equal to 1"),
+])
+def test_bad_config_options_are_one_line(tmp_path, capsys, argv, message):
+    out = ["--out", str(tmp_path / "run")] if argv[0] == "train" else ["--root", str(tmp_path / "tune")]
+    code, err = _run(capsys, *argv, *out)
+    assert code == 2 and message in err and len(err.strip().splitlines()) == 1, err
+    assert list(tmp_path.iterdir()) == []
