@@ -22,9 +22,10 @@ from tqdm import tqdm
 from fcca_mj.baselines import make_controller
 from fcca_mj.env import FCCAVecEnv
 from fcca_mj.evaluate import evaluate, policy_actor, write_json_atomic
+from fcca_mj.policy_files import save_policy
 from fcca_mj.progress import progress_bar
 from fcca_mj.scenario import load_scenario
-from fcca_mj.train import TrainConfig, build_model, save_policy
+from fcca_mj.train import TrainConfig, build_model
 
 ACTOR_INPUTS = ("agent", "obstacles", "obstacle_mask")
 

@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import csv
 import json
-import shutil
 import time
 import traceback
 from pathlib import Path
@@ -30,6 +29,7 @@ from fcca_mj import REWARDS, shipped
 from fcca_mj.env import FCCAVecEnv
 from fcca_mj.evaluate import evaluate, policy_actor, write_json_atomic
 from fcca_mj.policy import CTDEPolicy
+from fcca_mj.policy_files import copy_policy, save_policy
 from fcca_mj.progress import progress_bar
 from fcca_mj.run_lock import RunLock
 from fcca_mj.run_state import StatusHeartbeat, check_start, write_status
@@ -336,28 +336,6 @@ def set_actor_trainable(policy: CTDEPolicy, trainable: bool) -> None:
         params.append(policy.log_std)
     for p in params:
         p.requires_grad_(trainable)
-
-
-def save_policy(model: PPO, directory: Path) -> None:
-    """policy.zip and vecnormalize.pkl into directory, each through a rename so no half-file is left."""
-    directory.mkdir(parents=True, exist_ok=True)
-    tmp = directory / ".policy.tmp.zip"
-    model.save(tmp)
-    tmp.replace(directory / "policy.zip")
-    venv = model.get_env()
-    if isinstance(venv, VecNormalize):
-        tmp = directory / ".vecnormalize.tmp.pkl"
-        venv.save(tmp)
-        tmp.replace(directory / "vecnormalize.pkl")
-
-
-def copy_policy(src: Path, dest: Path) -> None:
-    """policy.zip and vecnormalize.pkl (if there) from directory src into dest, each through a rename."""
-    for name in ("policy.zip", "vecnormalize.pkl"):
-        if (src / name).exists():
-            tmp = dest / f".{name}.tmp"
-            shutil.copy2(src / name, tmp)
-            tmp.replace(dest / name)
 
 
 def resolve_policy(path: str | Path) -> Path:

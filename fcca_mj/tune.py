@@ -64,8 +64,9 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, ValidationIn
 
 from fcca_mj import shipped
 from fcca_mj.evaluate import policy_actor, write_json_atomic
+from fcca_mj.policy_files import copy_policy
 from fcca_mj.run_lock import RunLock
-from fcca_mj.train import TrainError, copy_policy, load_policy, make_config, train
+from fcca_mj.train import TrainError, load_policy, make_config, train
 
 RUN_SCHEMA = "fcca-mj/tune-run/v1"
 ITERATION_SCHEMA = "fcca-mj/tune-iteration/v1"
