@@ -122,7 +122,7 @@ class FCCATask:
         self.end_on_collision = end_on_collision
         self.end_on_success = end_on_success  # False: the team reaches its goals and stays (training only)
         self.arrival_stop = arrival_stop
-        # a training curriculum (`fcca_mj.train.Curriculum`) eases new episodes below its last level:
+        # a training curriculum (`fcca_mj.callbacks.Curriculum`) eases new episodes below its last level:
         # "obstacles" parks all but `level` obstacles, "distance" starts the team level / levels of the way
         self.curriculum = "none"
         self.levels = self.level = 0

@@ -10,27 +10,26 @@ Budgets count environment steps: one decision of the whole team (three agent ste
 
 from __future__ import annotations
 
-import csv
 import json
 import time
 import traceback
+from functools import partial
 from pathlib import Path
 from typing import Literal
 
-import numpy as np
 import torch
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 from stable_baselines3 import PPO
-from stable_baselines3.common.callbacks import BaseCallback, CallbackList
+from stable_baselines3.common.callbacks import CallbackList
 from stable_baselines3.common.vec_env import VecNormalize
-from tqdm import tqdm
 
 from fcca_mj import REWARDS, shipped
+from fcca_mj.callbacks import (ActorFreeze, Checkpoint, Curriculum, EpisodeStats, KeepBest, PeriodicEvaluation,
+                               PlateauRule, PlateauStop, RewardTerms, TrainLog, TrainProgress, team_steps)
 from fcca_mj.env import FCCAVecEnv
 from fcca_mj.evaluate import evaluate, policy_actor, write_json_atomic
 from fcca_mj.policy import CTDEPolicy
 from fcca_mj.policy_files import copy_policy, save_policy
-from fcca_mj.progress import progress_bar
 from fcca_mj.run_lock import RunLock
 from fcca_mj.run_state import StatusHeartbeat, check_start, write_status
 from fcca_mj.scenario import load_scenario
@@ -136,208 +135,6 @@ def load_reward_fn(path: str):
     return load_reward(path)
 
 
-class PlateauRule:
-    """'Train until the loss converges': stop once evaluation success and policy loss have both plateaued.
-
-    Plateau: over the last `patience` evaluations, success never beat the best before them by more
-    than `min_delta`, and the mean policy loss of that window moved less than `loss_tolerance` (relative)
-    from the window before it. A run without any successful evaluation yet never stops here: from
-    scratch, a policy can hold the triangle and wait (flat loss, 0 % success) for a long time before
-    its first success. The step budget stays the hard bound.
-    """
-
-    def __init__(self, patience: int, min_delta: float, loss_tolerance: float):
-        self.patience, self.min_delta, self.loss_tolerance = patience, min_delta, loss_tolerance
-        self.success: list[float] = []
-        self.loss: list[float] = []
-
-    def update(self, success: float, policy_loss: float) -> bool:
-        self.success.append(success)
-        self.loss.append(policy_loss)
-        p = self.patience
-        if len(self.success) < 2 * p or max(self.success) <= 0:  # a run that never succeeded has not converged
-            return False
-        before, window = self.success[:-p], self.success[-p:]
-        no_gain = max(window) <= max(before) + self.min_delta
-        old, new = np.mean(self.loss[-2 * p:-p]), np.mean(self.loss[-p:])
-        flat = abs(new - old) <= self.loss_tolerance * max(abs(old), 1e-8)
-        return bool(no_gain and flat)
-
-
-class TrainMonitor(BaseCallback):
-    """Progress bar, CSV log, periodic evaluation, checkpoints and the stopping rule."""
-
-    def __init__(self, cfg: TrainConfig, run: Path, vec: FCCAVecEnv, start_steps: int = 0, state: dict | None = None,
-                 progress: bool = True):
-        super().__init__()
-        self.cfg, self.run, self.vec = cfg, run, vec
-        self.n_agents = vec.n_agents
-        self.rule = PlateauRule(cfg.patience, cfg.min_delta, cfg.loss_tolerance)
-        state = state or {}
-        self.rule.success, self.rule.loss = state.get("eval_success", []), state.get("eval_loss", [])
-        self.best_success = state.get("best_success", -1.0)
-        self.best_steps = state.get("best_steps")
-        self.next_eval = state.get("next_eval", cfg.eval_every)
-        self.recent: list[float] = []
-        self.ep_returns = np.zeros(vec.n_envs)
-        self.recent_returns: list[float] = []
-        self.losses: list[float] = []
-        self.component_totals: dict[str, float] = {}
-        self.component_count = 0
-        self.stop_reason = "budget"
-        self.bar = progress_bar(total=cfg.total_steps, initial=start_steps, unit="step", desc="train",
-                                dynamic_ncols=True, disable=not progress, mininterval=1.0, smoothing=0.0)  # ETA from the mean rate: steady
-        self.t0 = time.perf_counter()
-        self.log_path = run / "train_log.csv"
-        new = not self.log_path.exists()
-        self.log_file = open(self.log_path, "a", newline="")
-        self.log = csv.writer(self.log_file)
-        if new:
-            self.log.writerow(["env_steps", "wall_s", "train_success", "train_return", "eval_success",
-                               "eval_collision", "eval_time_s", "eval_formation", "policy_loss", "value_loss",
-                               "curriculum_level"])
-
-    def env_steps(self) -> int:
-        return self.num_timesteps // self.n_agents
-
-    def _on_rollout_end(self) -> None:
-        """Log each scaled reward term as reward/<name> (mean per agent step over the rollout)."""
-        vec = self.vec
-        if vec.component_steps:
-            for name, total in vec.component_sums.items():
-                self.logger.record(f"reward/{name}", total / vec.component_steps)
-                self.component_totals[name] = self.component_totals.get(name, 0.0) + total
-            self.component_count += vec.component_steps
-            vec.component_sums, vec.component_steps = {}, 0
-
-    def _on_rollout_start(self) -> None:
-        # before every rollout, hence before every update: the actor learns once freeze_actor_steps have passed
-        set_actor_trainable(self.model.policy, self.env_steps() >= self.cfg.freeze_actor_steps)
-        v = self.model.logger.name_to_value.get("train/policy_gradient_loss")
-        if v is not None:
-            self.losses.append(float(v))
-
-    def _on_step(self) -> bool:
-        rewards = self.locals["rewards"].reshape(self.vec.n_envs, self.n_agents).mean(axis=1)
-        self.ep_returns += rewards
-        dones = self.locals["dones"].reshape(self.vec.n_envs, self.n_agents)[:, 0]
-        for e in np.flatnonzero(dones):
-            self.recent_returns = (self.recent_returns + [float(self.ep_returns[e])])[-100:]
-            self.ep_returns[e] = 0.0
-        for m in self.vec.pop_finished():
-            self.recent = (self.recent + [float(m.success)])[-100:]
-        self.bar.n = min(self.env_steps(), self.cfg.total_steps)
-        if self.n_calls % 20 == 0:
-            task = self.vec.task
-            extra = {task.curriculum: f"{task.level}/{task.levels}"} if task.level < task.levels else {}
-            self.bar.set_postfix(success=f"{np.mean(self.recent) if self.recent else 0:.2f}",
-                                 ret=f"{np.mean(self.recent_returns) if self.recent_returns else 0:.1f}", **extra)
-            self.bar.refresh()
-        if self.env_steps() >= self.next_eval:
-            self.next_eval += self.cfg.eval_every
-            return self._evaluate_and_checkpoint()
-        return True
-
-    def _evaluate_and_checkpoint(self) -> bool:
-        cfg = self.cfg
-        report = evaluate(load_scenario(cfg.scenario), cfg.tier, policy_actor(self.model), "ppo", seeds=[cfg.seed],
-                          n_per_seed=cfg.eval_episodes, n_envs=min(16, cfg.eval_episodes), progress=False,
-                          task_kwargs={"team_reward": cfg.team_reward})
-        m = report["metrics"]
-        loss = float(np.mean(self.losses)) if self.losses else 0.0
-        self.losses = []
-        vloss = self.model.logger.name_to_value.get("train/value_loss", float("nan"))
-        self.log.writerow([self.env_steps(), round(time.perf_counter() - self.t0, 1),
-                           np.mean(self.recent) if self.recent else "", np.mean(self.recent_returns) if self.recent_returns else "",
-                           m["success_rate"], m["collision_rate"], m["avg_time_s"], m["formation_error"], loss, vloss,
-                           self.vec.task.level])
-        self.log_file.flush()
-        self.logger.record("eval/success_rate", m["success_rate"])
-        self.logger.record("eval/collision_rate", m["collision_rate"])
-        self.logger.record("eval/formation_error", m["formation_error"])
-        if m["success_rate"] >= self.best_success:  # the latest of equals: it has trained longest
-            self.best_success, self.best_steps = m["success_rate"], self.env_steps()
-            save_policy(self.model, self.run / "best")
-        # the stopping rule judges the full scenario only: during a curriculum it waits
-        stop = self.rule.update(m["success_rate"], loss) if self.vec.task.level >= self.vec.task.levels else False
-        self.checkpoint()
-        if stop:
-            self.stop_reason = "plateau"
-            tqdm.write(f"stopping at {self.env_steps()} steps: evaluation success and policy loss plateaued")
-        return not stop
-
-    def checkpoint(self) -> None:
-        ck = self.run / "checkpoints"
-        save_policy(self.model, ck)
-        write_json_atomic(ck / "state.json", {"env_steps": self.env_steps(), "eval_success": self.rule.success,
-                                              "eval_loss": self.rule.loss, "best_success": self.best_success,
-                                              "best_steps": self.best_steps, "next_eval": self.next_eval,
-                                              "curriculum_level": int(self.vec.task.level)})
-
-    def _on_training_end(self) -> None:
-        self.bar.close()
-        self.log_file.close()
-
-
-class Curriculum(BaseCallback):
-    """Ease training episodes and harden them level by level as the team learns.
-
-    From scratch on `complex` a policy that has never reached the goal does best by holding the
-    triangle near the start (moving costs collisions and formation error, and the goal's reward is
-    only seen by a team that gets there). Eased episodes make success happen early: with
-    `obstacles` the scenario's obstacles are activated one by one (Algorithm 1's "simple first"
-    inside one run), with `distance` the team starts on its goals and the start moves out to the
-    scenario's start line in tenths (a reverse curriculum, Florensa et al. 2017). The next level
-    comes once the training success rate over the last `window` episodes played at the current level
-    reaches `threshold`; a linear ramp to the last level at `ramp_steps` bounds the level from below,
-    so a level the policy cannot pass does not hold the run. The task applies a level to the
-    episodes that start after it is set (`FCCATask.set_curriculum`).
-    """
-
-    def __init__(self, vec: FCCAVecEnv, threshold: float, window: int, ramp_steps: int):
-        super().__init__()
-        self.vec, self.task = vec, vec.task
-        self.threshold, self.window, self.ramp_steps = threshold, window, ramp_steps
-        self.outcomes: list[bool] = []
-
-    @property
-    def complete(self) -> bool:
-        return self.task.level >= self.task.levels
-
-    def _on_step(self) -> bool:
-        if self.complete:
-            return True
-        task, n = self.task, self.vec.n_agents
-        level = task.level
-        for env in np.flatnonzero(self.locals["dones"][::n]):
-            metrics = self.locals["infos"][env * n]["episode_metrics"]
-            if self._played_at[env] == level:
-                self.outcomes = (self.outcomes + [metrics.success])[-self.window:]
-        self._played_at = task.episode_level.copy()
-        gated = level + (len(self.outcomes) >= self.window and np.mean(self.outcomes) >= self.threshold)
-        ramp = int(task.levels * (self.num_timesteps // n) / self.ramp_steps)
-        new = min(max(gated, ramp), task.levels)
-        if new != level:
-            task.level = new  # episodes that start from now on
-            self.outcomes = []
-        return True
-
-    def _on_rollout_end(self) -> None:
-        self.logger.record(f"curriculum/{self.task.curriculum}", self.task.level)
-
-    def _on_training_start(self) -> None:
-        self._played_at = self.task.episode_level.copy()
-
-
-def set_actor_trainable(policy: CTDEPolicy, trainable: bool) -> None:
-    """Freeze or thaw the actor (trunk, action head, log std); frozen parameters get no gradient, Adam skips them."""
-    params = [*policy.features_extractor.actor.parameters(), *policy.action_net.parameters()]
-    if isinstance(getattr(policy, "log_std", None), torch.nn.Parameter):  # continuous actions only
-        params.append(policy.log_std)
-    for p in params:
-        p.requires_grad_(trainable)
-
-
 def resolve_policy(path: str | Path) -> Path:
     p = shipped(path)  # e.g. rewards/progress_safe/policy.zip from outside the checkout
     if p.is_dir():
@@ -436,7 +233,7 @@ def _train(cfg: TrainConfig, run: Path, scenario, reward_fn, resume: bool, progr
     vec = FCCAVecEnv(scenario, cfg.tier, n_envs=cfg.n_envs, reward_fn=reward_fn, seed=cfg.seed,
                      team_reward=cfg.team_reward, end_on_collision=cfg.end_on_collision, action_kind=cfg.action_space,
                      end_on_success=cfg.end_on_success)
-    state = None
+    state = {}
     vec.task.set_curriculum(cfg.curriculum)
     if resume:
         state = json.loads((run / "checkpoints" / "state.json").read_text())
@@ -452,52 +249,69 @@ def _train(cfg: TrainConfig, run: Path, scenario, reward_fn, resume: bool, progr
             fresh = warm_start(model, cfg.init_from)
             write_json_atomic(run / "warm_start.json", {"from": str(resolve_policy(cfg.init_from)), "fresh": fresh})
         start = 0
-    monitor = TrainMonitor(cfg, run, vec, start_steps=start, state=state, progress=progress)
+
+    stats, terms = EpisodeStats(vec), RewardTerms(vec)
+    bar = TrainProgress(stats, vec, cfg.total_steps, start, disable=not progress)
+    best = KeepBest(run / "best", state)
+    stop = PlateauStop(PlateauRule(cfg.patience, cfg.min_delta, cfg.loss_tolerance), vec.task, state)
+    checkpoint = Checkpoint(run / "checkpoints", vec.task, parts=[stop, best])
+    evaluation = PeriodicEvaluation(partial(_evaluate_during_training, cfg), cfg.eval_every, vec.n_agents,
+                                    after_eval=[TrainLog(run / "train_log.csv", stats, vec.task), best, stop,
+                                                checkpoint], state=state)
     heartbeat = StatusHeartbeat(run, vec.n_agents, cfg.total_steps, start)
     heartbeat.write(start)
-    callbacks = [monitor, heartbeat]
+    callbacks = [ActorFreeze(cfg.freeze_actor_steps, vec.n_agents), stats, bar, terms, evaluation, heartbeat]
     if cfg.curriculum != "none":
         callbacks.append(Curriculum(vec, cfg.curriculum_threshold, cfg.curriculum_window, cfg.curriculum_steps))
+
     t0 = time.perf_counter()
     remaining = cfg.total_steps * vec.n_agents - model.num_timesteps
-    status: dict = {}
     _term_as_interrupt()
     try:
         if remaining > 0:
             model.learn(total_timesteps=remaining, callback=CallbackList(callbacks), reset_num_timesteps=False,
                         tb_log_name="ppo", progress_bar=False)
     except RewardFailure as err:
-        monitor._on_training_end()
-        return write_status(run, "failed", error=str(err), env_steps=monitor.env_steps(),
+        return write_status(run, "failed", error=str(err), env_steps=team_steps(model, vec.n_agents),
                             wall_time_s=round(time.perf_counter() - t0, 1))
     except KeyboardInterrupt:
-        monitor.checkpoint()
-        write_status(run, "interrupted", env_steps=monitor.env_steps(), wall_time_s=round(time.perf_counter() - t0, 1))
+        checkpoint.save()
+        write_status(run, "interrupted", env_steps=team_steps(model, vec.n_agents),
+                     wall_time_s=round(time.perf_counter() - t0, 1))
         raise
     except Exception as err:  # noqa: BLE001 - e.g. NaN in the networks: the run failed, status.json says so
-        monitor._on_training_end()
         return write_status(run, "failed", error=f"{type(err).__name__}: {str(err).splitlines()[0] if str(err) else ''}",
-                            env_steps=monitor.env_steps(), wall_time_s=round(time.perf_counter() - t0, 1),
+                            env_steps=team_steps(model, vec.n_agents), wall_time_s=round(time.perf_counter() - t0, 1),
                             traceback=traceback.format_exc())
+    finally:
+        bar.close()
     train_wall = time.perf_counter() - t0
-    monitor.checkpoint()
-    if monitor.component_count:  # mean of each scaled reward term per agent step, over the whole training
-        write_json_atomic(run / "components.json", {k: v / monitor.component_count
-                                                    for k, v in monitor.component_totals.items()})
-    if cfg.final_policy == "best" and monitor.best_steps is not None:
+    steps = team_steps(model, vec.n_agents)
+    checkpoint.save()
+    if terms.steps:  # mean of each scaled reward term per agent step, over the whole training
+        write_json_atomic(run / "components.json", terms.means())
+    if cfg.final_policy == "best" and best.best_steps is not None:
         copy_policy(run / "best", run)
         model = load_policy(run)
-        kept = {"policy": "best", "policy_env_steps": monitor.best_steps, "best_eval_success": monitor.best_success}
+        kept = {"policy": "best", "policy_env_steps": best.best_steps, "best_eval_success": best.best_success}
     else:
         save_policy(model, run)
-        kept = {"policy": "last", "policy_env_steps": monitor.env_steps()}
+        kept = {"policy": "last", "policy_env_steps": steps}
     final = evaluate(scenario, cfg.tier, policy_actor(model), f"ppo:{Path(cfg.reward).name}", seeds=[cfg.seed],
                      n_per_seed=cfg.final_eval_episodes, progress=progress, out=run / "eval.json",
-                     extra={"env_steps": monitor.env_steps(), "train_wall_time_s": train_wall,
-                            "stop_reason": monitor.stop_reason, "reward": cfg.reward, **kept},
+                     extra={"env_steps": steps, "train_wall_time_s": train_wall,
+                            "stop_reason": stop.stop_reason, "reward": cfg.reward, **kept},
                      task_kwargs={"team_reward": cfg.team_reward})
-    return write_status(run, "finished", env_steps=monitor.env_steps(), stop_reason=monitor.stop_reason,
+    return write_status(run, "finished", env_steps=steps, stop_reason=stop.stop_reason,
                         train_wall_time_s=train_wall, success_rate=final["metrics"]["success_rate"], **kept)
+
+
+def _evaluate_during_training(cfg: TrainConfig, model: PPO) -> dict:
+    """The periodic evaluation's metrics: deterministic, on the full scenario, quietly."""
+    report = evaluate(load_scenario(cfg.scenario), cfg.tier, policy_actor(model), "ppo", seeds=[cfg.seed],
+                      n_per_seed=cfg.eval_episodes, n_envs=min(16, cfg.eval_episodes), progress=False,
+                      task_kwargs={"team_reward": cfg.team_reward})
+    return report["metrics"]
 
 
 def _term_as_interrupt() -> None:

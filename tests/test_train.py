@@ -14,7 +14,8 @@ from fcca_mj import REWARDS
 from fcca_mj.evaluate import policy_actor, run_episodes
 from fcca_mj.metrics import aggregate
 from fcca_mj.scenario import load_scenario
-from fcca_mj.train import PlateauRule, TrainError, load_policy, make_config, train
+from fcca_mj.callbacks import PlateauRule
+from fcca_mj.train import TrainError, load_policy, make_config, train
 
 TINY = dict(n_envs=8, n_steps=64, batch_size=512, n_epochs=4, eval_episodes=8, final_eval_episodes=20)
 
@@ -175,7 +176,7 @@ def test_plateau_rule():
 def test_curriculum_moves_on_when_the_level_is_passed_and_never_lags_the_ramp():
     from fcca_mj.env import FCCAVecEnv
     from fcca_mj.metrics import EpisodeMetrics
-    from fcca_mj.train import Curriculum
+    from fcca_mj.callbacks import Curriculum
 
     vec = FCCAVecEnv("complex", n_envs=4, seed=0)
     vec.task.set_curriculum("obstacles")
@@ -388,3 +389,4 @@ def test_obstacle_context_lets_the_obstacle_encoder_see_the_agents_own_motion():
                 for a in (obs["agent"], moving)]
         assert torch.equal(seen[0], seen[1]) != context
         assert actor.out_dim == 64
+
