@@ -1,7 +1,7 @@
 """The callbacks of a training run, one concern each, that `train` combines in one SB3 `CallbackList`.
 
-SB3 counts agent steps (each robot is one VecEnv entry); the progress bar, train_log.csv and the checkpoint
-count environment (team) steps (`team_steps`).
+SB3 counts agent steps (each robot is one VecEnv entry); the progress bar, train_log.csv, the checkpoint
+and, through `EnvStepLogger`, TensorBoard count environment (team) steps (`team_steps`).
 
 `PeriodicEvaluation` (an SB3 `EventCallback`, as `EvalCallback` with `callback_after_eval`) evaluates the
 policy every `eval_every` env steps and then runs its children on the result (`AfterEvaluation.evaluation`),
@@ -22,6 +22,8 @@ import numpy as np
 import torch
 from stable_baselines3 import PPO
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList, EventCallback
+from stable_baselines3.common.logger import Logger
+from stable_baselines3.common.utils import configure_logger
 from tqdm import tqdm
 
 from fcca_mj.env import FCCAVecEnv
@@ -40,6 +42,23 @@ def team_steps(model: PPO, n_agents: int) -> int:
     """Environment (team) steps so far. The model's count, not a callback's own `num_timesteps`: that of a
     child of `PeriodicEvaluation` moves only when an evaluation calls it."""
     return model.num_timesteps // n_agents
+
+
+class EnvStepLogger(Logger):
+    """SB3's logger with the step of every record in env steps: SB3 dumps at its own count, agent steps."""
+
+    def __init__(self, logger: Logger, n_agents: int):
+        super().__init__(logger.dir, logger.output_formats)
+        self.n_agents = n_agents
+
+    def dump(self, step: int = 0) -> None:
+        super().dump(step // self.n_agents)
+
+
+def tensorboard_logger(folder: Path, n_agents: int) -> EnvStepLogger:
+    """TensorBoard output under `folder`, in the run SB3 itself would write to (`ppo_0`; a resume appends to it)."""
+    return EnvStepLogger(configure_logger(tensorboard_log=str(folder), tb_log_name="ppo", reset_num_timesteps=False),
+                         n_agents)
 
 
 class EpisodeStats(BaseCallback):

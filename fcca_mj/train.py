@@ -25,7 +25,8 @@ from stable_baselines3.common.vec_env import VecNormalize
 
 from fcca_mj import REWARDS, shipped
 from fcca_mj.callbacks import (ActorFreeze, Checkpoint, Curriculum, EpisodeStats, KeepBest, PeriodicEvaluation,
-                               PlateauRule, PlateauStop, RewardTerms, TrainLog, TrainProgress, team_steps)
+                               PlateauRule, PlateauStop, RewardTerms, TrainLog, TrainProgress, team_steps,
+                               tensorboard_logger)
 from fcca_mj.env import FCCAVecEnv
 from fcca_mj.evaluate import evaluate, policy_actor, write_json_atomic
 from fcca_mj.policy import CTDEPolicy
@@ -172,7 +173,7 @@ def load_policy(path: str | Path) -> PPO:
                          "give a policy.zip written by `fcca-mj train` or `imitate`") from None
 
 
-def build_model(cfg: TrainConfig, env, tensorboard_log: str | None = None) -> PPO:
+def build_model(cfg: TrainConfig, env) -> PPO:
     """The PPO model of a training config (also the one `imitate` fits, so its policy.zip warm-starts `train`)."""
     policy_kwargs = {"features_extractor_kwargs": {"encoder": cfg.encoder, "critic_input": cfg.critic_input,
                                                    "obstacle_context": cfg.obstacle_context, "hidden": cfg.hidden},
@@ -184,7 +185,7 @@ def build_model(cfg: TrainConfig, env, tensorboard_log: str | None = None) -> PP
     return PPO(CTDEPolicy, env, learning_rate=cfg.learning_rate, n_steps=cfg.n_steps,
                batch_size=cfg.batch_size, n_epochs=cfg.n_epochs, gamma=cfg.gamma, gae_lambda=cfg.gae_lambda,
                clip_range=cfg.clip_range, ent_coef=cfg.ent_coef, max_grad_norm=cfg.max_grad_norm,
-               target_kl=cfg.target_kl, policy_kwargs=policy_kwargs, tensorboard_log=tensorboard_log,
+               target_kl=cfg.target_kl, policy_kwargs=policy_kwargs,
                seed=cfg.seed, device="cpu", verbose=0)
 
 
@@ -240,15 +241,15 @@ def _train(cfg: TrainConfig, run: Path, scenario, reward_fn, resume: bool, progr
         vec.task.set_curriculum(cfg.curriculum, state.get("curriculum_level", vec.task.levels))
         env = VecNormalize.load(str(run / "checkpoints" / "vecnormalize.pkl"), vec)
         model = PPO.load(run / "checkpoints" / "policy.zip", env=env, device="cpu",
-                         custom_objects={"policy_class": CTDEPolicy}, tensorboard_log=str(run / "tb"))
+                         custom_objects={"policy_class": CTDEPolicy})
         start = state["env_steps"]
     else:
-        model = build_model(cfg, VecNormalize(vec, norm_obs=False, norm_reward=True, gamma=cfg.gamma),
-                            tensorboard_log=str(run / "tb"))
+        model = build_model(cfg, VecNormalize(vec, norm_obs=False, norm_reward=True, gamma=cfg.gamma))
         if cfg.init_from:
             fresh = warm_start(model, cfg.init_from)
             write_json_atomic(run / "warm_start.json", {"from": str(resolve_policy(cfg.init_from)), "fresh": fresh})
         start = 0
+    model.set_logger(tensorboard_logger(run / "tb", vec.n_agents))  # SB3's own would log per agent step
 
     stats, terms = EpisodeStats(vec), RewardTerms(vec)
     bar = TrainProgress(stats, vec, cfg.total_steps, start, disable=not progress)
@@ -285,6 +286,7 @@ def _train(cfg: TrainConfig, run: Path, scenario, reward_fn, resume: bool, progr
                             traceback=traceback.format_exc())
     finally:
         bar.close()
+        model.logger.close()
     train_wall = time.perf_counter() - t0
     steps = team_steps(model, vec.n_agents)
     checkpoint.save()

@@ -390,3 +390,22 @@ def test_obstacle_context_lets_the_obstacle_encoder_see_the_agents_own_motion():
         assert torch.equal(seen[0], seen[1]) != context
         assert actor.out_dim == 64
 
+
+def test_tensorboard_counts_env_steps_as_train_log_csv_does(tmp_path):
+    """SB3 dumps its logs at its own step count, agent steps (each robot is one VecEnv entry, so three per env
+    step); TensorBoard's x axis is env steps, as in train_log.csv, status.json and the progress bar."""
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    # rollouts of 2 envs x 64 steps = 128 env steps, an evaluation after each
+    cfg = make_config(scenario="open", total_steps=256, n_envs=2, n_steps=64, n_epochs=1, batch_size=128,
+                      eval_every=128, eval_episodes=1, final_eval_episodes=1, curriculum="none")
+    run = tmp_path / "run"
+    assert train(cfg, run, progress=False)["state"] == "finished"
+    events = EventAccumulator(str(run / "tb" / "ppo_0")).Reload()
+    steps = {tag: [event.step for event in events.Scalars(tag)] for tag in events.Tags()["scalars"]}
+    logged = [int(row.split(",")[0]) for row in (run / "train_log.csv").read_text().splitlines()[1:]]
+    assert logged == [128, 256]
+    assert steps["eval/success_rate"] == logged
+    assert steps["time/fps"] == [128, 256]  # one dump per rollout, the last at the env steps trained
+    assert json.loads((run / "status.json").read_text())["env_steps"] == 256
+    assert all(set(s) <= {128, 256} for s in steps.values()), steps
