@@ -106,6 +106,7 @@ def train(cfg: TrainConfig, out: str | Path, resume: bool = False, progress: boo
     run = Path(out)
     if resume:
         cfg = _resumed_config(run, cfg)
+        _require_steps_left(run, cfg)
     scenario = load_scenario(cfg.scenario)  # fails early on an unknown scenario
     reward_fn = load_reward_fn(cfg.reward)
     if cfg.init_from and not resume:
@@ -131,6 +132,18 @@ def _resumed_config(run: Path, cfg: TrainConfig) -> TrainConfig:
         raise TrainError(f"--resume: {run}/config.json is unreadable ({type(err).__name__}: {err}); start the "
                          "run again with --overwrite") from None
     return make_config(**saved)
+
+
+def _require_steps_left(run: Path, cfg: TrainConfig) -> None:
+    """A resumed run must have steps left to train: with none there is nothing to continue."""
+    try:
+        done = int(json.loads((run / "checkpoints" / "state.json").read_text())["env_steps"])
+    except (OSError, ValueError, KeyError, TypeError):
+        raise TrainError(f"--resume: {run} holds no readable checkpoint (checkpoints/state.json); start the run "
+                         "again with --overwrite") from None
+    if done >= cfg.total_steps:
+        raise TrainError(f"--resume: {run} has trained {done} of its {cfg.total_steps} env steps; give a larger "
+                         "--total-steps to continue it")
 
 
 def _train(cfg: TrainConfig, run: Path, scenario, reward_fn, resume: bool, progress: bool) -> dict:

@@ -157,6 +157,9 @@ def test_killed_run_resumes_from_its_checkpoint(tmp_path):
     steps = [int(line.split(",")[0]) for line in log[1:]]
     assert steps == sorted(steps) and steps[0] <= done_before < steps[-1]  # the log continued, not restarted
     load_policy(out)
+    again = _cli("train", *args[1:], "--resume")  # nothing left to train: a clear error, the run untouched
+    assert again.returncode != 0 and "larger --total-steps" in again.stderr, again.stderr[-2000:]
+    assert json.loads((out / "status.json").read_text()) == status
 
 
 def test_plateau_rule():
