@@ -7,6 +7,8 @@ Definitions (docs/scenario.md):
   `formation_error_sum` its sum (the paper's scale);
 - time: time until the last robot arrives (successful episodes only);
 - average acceleration: mean |a| over robots and decisions until arrival, a from differenced velocities.
+
+Which report key averages which episode field, and how each is titled and shown: `fcca_mj.metric_schema`.
 """
 
 from __future__ import annotations
@@ -16,6 +18,8 @@ from dataclasses import asdict, dataclass
 from typing import Iterable, Sequence
 
 import numpy as np
+
+from fcca_mj.metric_schema import METRICS, REQUIRED, SPREAD
 
 SCHEMA = "fcca-mj/eval/v1"
 
@@ -49,22 +53,8 @@ def aggregate(episodes: Sequence[EpisodeMetrics]) -> dict:
     """Rates and means over episodes. Time is averaged over successful episodes only."""
     if not episodes:
         raise ValueError("aggregate() needs at least one episode")
-    out = {
-        "success_rate": _mean(e.success for e in episodes),
-        "collision_rate": _mean(e.collision for e in episodes),
-        "robot_collision_rate": _mean(e.robot_collision for e in episodes),
-        "obstacle_collision_rate": _mean(e.obstacle_collision for e in episodes),
-        "timeout_rate": _mean(e.timeout for e in episodes),
-        "out_of_bounds_rate": _mean(e.out_of_bounds for e in episodes),
-        "unstable_rate": _mean(e.unstable for e in episodes),
-        "hazard_incidents": _mean(e.hazard_incidents for e in episodes),
-        "hazard_steps": _mean(e.hazard_steps for e in episodes),
-        "formation_error": _mean(e.formation_error for e in episodes),
-        "formation_error_sum": _mean(e.formation_error_sum for e in episodes),
-        "avg_time_s": _mean(e.time_s for e in episodes),
-        "avg_accel": _mean(e.avg_accel for e in episodes),
-        "episodes": len(episodes),
-    }
+    out = {m.key: _mean(getattr(e, m.field) for e in episodes) for m in METRICS.values() if m.field}
+    out["episodes"] = len(episodes)
     extras = [e.extra for e in episodes if e.extra]
     for key in sorted({k for x in extras for k in x}):
         out[key] = _mean(x.get(key) for x in extras)
@@ -76,8 +66,7 @@ def aggregate_seeds(per_seed: dict[int, Sequence[EpisodeMetrics]]) -> dict:
     pooled = aggregate([e for eps in per_seed.values() for e in eps])
     seed_tables = {s: aggregate(eps) for s, eps in per_seed.items()}
     if len(seed_tables) > 1:
-        for key in ("success_rate", "avg_time_s", "formation_error", "formation_error_sum", "hazard_incidents",
-                    "hazard_steps"):
+        for key in SPREAD:
             vals = [t[key] for t in seed_tables.values() if t[key] is not None]
             pooled[f"{key}_std"] = float(np.std(vals)) if vals else None
     return {"metrics": pooled, "per_seed": {str(s): t for s, t in seed_tables.items()}}
@@ -116,8 +105,6 @@ def eval_report(*, scenario: str, tier: str, controller: str, seeds: Iterable[in
 
 REQUIRED_KEYS = ("schema", "scenario", "tier", "controller", "episodes", "seeds", "metrics", "per_seed",
                  "wall_time_s")
-REQUIRED_METRICS = ("success_rate", "collision_rate", "timeout_rate", "hazard_incidents", "formation_error",
-                    "formation_error_sum", "avg_time_s", "avg_accel")
 
 
 def validate_report(report: dict) -> None:
@@ -127,10 +114,10 @@ def validate_report(report: dict) -> None:
             raise ValueError(f"eval report: missing key {key!r}")
     if report["schema"] != SCHEMA:
         raise ValueError(f"eval report: schema {report['schema']!r} is not {SCHEMA!r}")
-    for key in REQUIRED_METRICS:
+    for key in REQUIRED:
         if key not in report["metrics"]:
             raise ValueError(f"eval report: metrics lack {key!r}")
-    for key in ("success_rate", "collision_rate", "timeout_rate"):
+    for key in (k for k in REQUIRED if METRICS[k].rate):
         v = report["metrics"][key]
         if not (0.0 <= v <= 1.0):
             raise ValueError(f"eval report: metrics.{key} = {v} is not a rate in [0, 1]")
