@@ -6,21 +6,8 @@ import json
 from pathlib import Path
 
 from fcca_mj.evaluate import write_json_atomic
+from fcca_mj.metric_schema import METRICS, TABLE_II, TABLE_II_CHART, metrics_of
 from fcca_mj.metrics import validate_report
-
-# (key in metrics, column title, format, lower is better)
-COLUMNS = (
-    ("success_rate", "success [%]", "{:.1f}", False),
-    ("collision_rate", "collision [%]", "{:.1f}", True),
-    ("avg_time_s", "time [s]", "{:.2f}", True),
-    ("formation_error", "formation f (mean)", "{:.3f}", True),
-    ("formation_error_sum", "formation f (sum)", "{:.1f}", True),
-    ("hazard_incidents", "hazard entries / ep", "{:.2f}", True),
-    ("hazard_steps", "hazard robot-steps / ep", "{:.2f}", True),
-    ("avg_accel", "avg accel [m/s^2]", "{:.3f}", True),
-)
-PERCENT = {"success_rate", "collision_rate"}
-
 
 def load_reports(paths: list[str | Path]) -> list[dict]:
     reports = []
@@ -41,48 +28,38 @@ def load_reports(paths: list[str | Path]) -> list[dict]:
     return reports
 
 
-def _cell(report: dict, key: str, fmt: str) -> str:
-    v = report["metrics"].get(key)
-    if v is None:
+def _cell(report: dict, key: str) -> str:
+    """One cell of Table II: a rate in %, with the spread across evaluation seeds where the report has one."""
+    metric, m = METRICS[key], report["metrics"]
+    if m.get(key) is None:
         return "-"
-    v = 100 * v if key in PERCENT else v
-    std = report["metrics"].get(f"{key}_std")
-    text = fmt.format(v)
-    if std is not None:
-        text += " ± " + fmt.format(100 * std if key in PERCENT else std)
+    text = metric.format(m[key], percent=True)
+    if m.get(f"{key}_std") is not None:
+        text += " ± " + metric.format(m[f"{key}_std"], percent=True)
     return text
 
 
 def table_markdown(reports: list[dict]) -> str:
     r0 = reports[0]
     head = f"Scenario `{r0['scenario']}`, tier `{r0['tier']}`; ± is the spread across evaluation seeds.\n\n"
-    cols = ["method", "episodes x seeds"] + [c[1] for c in COLUMNS]
+    cols = ["method", "episodes x seeds"] + [m.heading(percent=True) for m in metrics_of(TABLE_II)]
     lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
     for r in reports:
-        cells = [r["controller"], f"{r['episodes']} x {len(r['seeds'])}"] + [_cell(r, k, f) for k, _, f, _ in COLUMNS]
+        cells = [r["controller"], f"{r['episodes']} x {len(r['seeds'])}"] + [_cell(r, k) for k in TABLE_II]
         lines.append("| " + " | ".join(cells) + " |")
     return head + "\n".join(lines) + "\n"
-
-
-# the chart's panels: (key, y-axis label); time is the mean over successful episodes only
-CHART = (
-    ("success_rate", "success rate [%]"),
-    ("collision_rate", "collision rate [%]"),
-    ("avg_time_s", "time to goal [s] (successful episodes)"),
-    ("formation_error_sum", "formation error f, sum per episode"),
-    ("hazard_incidents", "hazard-zone entries per episode"),
-)
 
 
 def chart_values(report: dict, key: str) -> tuple[float | None, float | None, str]:
     """(value, spread, label) of one bar; value None with label "n/a" when the report has no value (e.g. the
     time of a method that never succeeded), so that a missing value never looks like a zero."""
+    metric = METRICS[key]
     v, std = report["metrics"].get(key), report["metrics"].get(f"{key}_std")
     if v is None:
         return None, None, "n/a"
-    fmt = next(f for k, _, f, _ in COLUMNS if k == key)
-    scale = 100 if key in PERCENT else 1
-    return v * scale, None if std is None else std * scale, fmt.format(v * scale) + (" %" if key in PERCENT else "")
+    scale = 100 if metric.rate else 1
+    return (v * scale, None if std is None else std * scale,
+            metric.format(v, percent=True) + (" %" if metric.rate else ""))
 
 
 def bar_figure(reports: list[dict]):
@@ -92,22 +69,22 @@ def bar_figure(reports: list[dict]):
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    lower = {k: low for k, _, _, low in COLUMNS}
     names = [r["controller"] for r in reports]
     x = range(len(reports))
-    fig, axes = plt.subplots(1, len(CHART), figsize=(3.4 * len(CHART), 3.9), constrained_layout=True)
-    for ax, (key, label) in zip(axes, CHART):
-        cells = [chart_values(r, key) for r in reports]
+    fig, axes = plt.subplots(1, len(TABLE_II_CHART), figsize=(3.4 * len(TABLE_II_CHART), 3.9),
+                             constrained_layout=True)
+    for ax, metric in zip(axes, metrics_of(TABLE_II_CHART)):
+        cells = [chart_values(r, metric.key) for r in reports]
         heights = [0.0 if v is None else v for v, _, _ in cells]
         errs = [0.0 if e is None else e for _, e, _ in cells]
         bars = ax.bar(x, heights, yerr=errs if any(errs) else None, capsize=3, ecolor="0.3",
                       color=[f"C{i}" for i in x])
         ax.bar_label(bars, labels=[t for _, _, t in cells], padding=2, fontsize=8)
-        top = max([h + e for h, e in zip(heights, errs)] + [100.0 if key in PERCENT else 0.0])
+        top = max([h + e for h, e in zip(heights, errs)] + [100.0 if metric.rate else 0.0])
         ax.set_ylim(0, (top or 1.0) * 1.15)  # room for the labels above the highest bar
         ax.set_xticks(list(x), names, rotation=30, ha="right", fontsize=8)
-        ax.set_ylabel(label, fontsize=8)
-        ax.set_title(f"{'lower' if lower[key] else 'higher'} is better", fontsize=8)
+        ax.set_ylabel(metric.axis_label(percent=True), fontsize=8)
+        ax.set_title(f"{metric.better} is better", fontsize=8)
         ax.grid(axis="y", alpha=0.3)
     r0 = reports[0]
     fig.suptitle(f"Table II: scenario {r0['scenario']}, tier {r0['tier']} (error bar: spread across evaluation "

@@ -13,6 +13,7 @@ from typing import Callable, Sequence
 
 import numpy as np
 
+from fcca_mj.metric_schema import EVAL_SUMMARY, metrics_of
 from fcca_mj.metrics import EpisodeMetrics, eval_report
 from fcca_mj.progress import progress_bar
 from fcca_mj.scenario import ScenarioConfig, episode_seed
@@ -138,13 +139,7 @@ def _json_default(x):
 
 def format_table(report: dict) -> str:
     m = report["metrics"]
-    fmt = lambda v, p=3: "-" if v is None else (f"{v:.{p}f}" if isinstance(v, float) else str(v))  # noqa: E731
-    rows = [("success rate", fmt(m["success_rate"])), ("collision rate", fmt(m["collision_rate"])),
-            ("timeout rate", fmt(m["timeout_rate"])), ("hazard incidents / ep", fmt(m["hazard_incidents"], 2)),
-            ("hazard robot-steps / ep", fmt(m.get("hazard_steps"), 2)),
-            ("formation error (mean f)", fmt(m["formation_error"])),
-            ("formation error (sum f)", fmt(m["formation_error_sum"], 1)),
-            ("avg time to goal [s]", fmt(m["avg_time_s"], 2)), ("avg |accel| [m/s^2]", fmt(m["avg_accel"], 3))]
+    rows = [(metric.title, metric.format(m.get(metric.key))) for metric in metrics_of(EVAL_SUMMARY)]
     head = (f"{report['controller']} on {report['scenario']} / {report['tier']}: "
             f"{report['episodes']} episodes x seeds {report['seeds']} ({report['wall_time_s']:.1f} s)")
     width = max(len(r[0]) for r in rows)

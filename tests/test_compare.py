@@ -32,7 +32,8 @@ def test_chart_labels_every_bar_and_tells_zero_from_missing():
     """A 0 % bar and a missing time look alike as bars: their labels say "0.0 %" and "n/a"."""
     import matplotlib.pyplot as plt
 
-    from fcca_mj.compare import CHART, bar_figure
+    from fcca_mj.compare import bar_figure
+    from fcca_mj.metric_schema import TABLE_II_CHART
 
     def report(name, **m):
         metrics = {"success_rate": 0.0, "collision_rate": 0.0, "avg_time_s": None, "formation_error_sum": 3.0,
@@ -41,8 +42,8 @@ def test_chart_labels_every_bar_and_tells_zero_from_missing():
 
     fig = bar_figure([report("good", success_rate=0.9, success_rate_std=0.05, collision_rate=0.1, avg_time_s=21.5),
                       report("stuck")])
-    labels = {key: [t.get_text() for t in ax.texts] for ax, (key, _) in zip(fig.axes, CHART)}
-    units = {key: ax.get_ylabel() for ax, (key, _) in zip(fig.axes, CHART)}
+    labels = {key: [t.get_text() for t in ax.texts] for ax, key in zip(fig.axes, TABLE_II_CHART)}
+    units = {key: ax.get_ylabel() for ax, key in zip(fig.axes, TABLE_II_CHART)}
     plt.close(fig)
     assert labels == {"success_rate": ["90.0 %", "0.0 %"], "collision_rate": ["10.0 %", "0.0 %"],
                       "avg_time_s": ["21.50", "n/a"], "formation_error_sum": ["3.0", "3.0"],
