@@ -37,28 +37,8 @@ import matplotlib.pyplot as plt  # noqa: E402
 
 from fcca_mj import REWARDS, shipped  # noqa: E402
 from fcca_mj.designers.scripted import read_weights  # noqa: E402
+from fcca_mj.metric_schema import CANDIDATES, METRICS, TABLE_I, TABLE_I_PLOT, metrics_of  # noqa: E402
 from fcca_mj.tune import SELECTION_ORDER, best_record, cand_dir, load_run, read_json, success_interval  # noqa: E402
-
-# (metric key, column title, decimals)
-TABLE_METRICS = (
-    ("success_rate", "success", 2),
-    ("collision_rate", "collision", 2),
-    ("hazard_incidents", "hazard / ep", 2),
-    ("formation_error", "formation (mean f)", 4),
-    ("formation_error_sum", "formation (sum f)", 1),
-    ("avg_time_s", "time [s]", 2),
-    ("avg_accel", "accel [m/s^2]", 3),
-)
-PLOT_METRICS = (  # the four the task is judged by first, then the two secondary ones: (key, title, y label)
-    ("success_rate", "success rate", "fraction of episodes at the goal"),
-    ("collision_rate", "collision rate", "fraction of episodes with a collision"),
-    ("formation_error", "formation error", "mean formation error f"),
-    ("avg_time_s", "time to goal", "mean time to goal [s], successful episodes"),
-    ("hazard_incidents", "hazard incidents", "hazard-zone entries per episode"),
-    ("avg_accel", "acceleration", "mean |acceleration| [m/s^2]"),
-)
-RATES = frozenset({"success_rate", "collision_rate"})  # drawn on [0, 1]
-
 
 def _fmt(v, p: int) -> str:
     if v is None or (isinstance(v, float) and not math.isfinite(v)):
@@ -160,9 +140,15 @@ def _success_cell(m: dict) -> str:
     i = success_interval(m)
     if i["success"] is None:
         return "-"
+    text = METRICS["success_rate"].format
     if i["episodes"] and i["wilson_lower"] is not None:
-        return f"{i['success']:.2f} [{i['wilson_lower']:.2f}, {i['wilson_upper']:.2f}]"
-    return f"{i['success']:.2f}"
+        return f"{text(i['success'])} [{text(i['wilson_lower'])}, {text(i['wilson_upper'])}]"
+    return text(i["success"])
+
+
+def metric_cells(m: dict, keys) -> list[str]:
+    """The table cells of `keys`; success with its Wilson interval."""
+    return [_success_cell(m) if k == "success_rate" else METRICS[k].format(m.get(k)) for k in keys]
 
 
 def markdown(run_dir: Path, run: dict, records: list[dict], baseline: str | Path | None = None,
@@ -184,37 +170,37 @@ def markdown(run_dir: Path, run: dict, records: list[dict], baseline: str | Path
              + " — never by reward magnitude. Success is given with its 95 % Wilson interval [lower, upper] on "
              "the evaluation episodes.", "",
              "## Table I: metrics per iteration (chosen candidate)", "",
-             _row(["iteration", "phase", "scenario", "chosen", *(t for _, t, _ in TABLE_METRICS), "env steps"]),
-             "|" + "---|" * (5 + len(TABLE_METRICS))]
+             _row(["iteration", "phase", "scenario", "chosen", *(m.label for m in metrics_of(TABLE_I)), "env steps"]),
+             "|" + "---|" * (5 + len(TABLE_I))]
     for r in records:
         m = r.get("metrics") or {}
         n_ok = sum(1 for c in r["candidates"] if c["state"] == "finished")
         chosen = "none (all failed)" if r["chosen"] is None else f"{r['chosen']} ({n_ok}/{len(r['candidates'])} ok)"
-        lines.append(_row([r["iteration"], r["phase"], r["scenario"], chosen, _success_cell(m),
-                           *(_fmt(m.get(k), p) for k, _, p in TABLE_METRICS[1:]), _fmt(r.get("env_steps"), 0)]))
+        lines.append(_row([r["iteration"], r["phase"], r["scenario"], chosen, *metric_cells(m, TABLE_I),
+                           _fmt(r.get("env_steps"), 0)]))
     base = baseline_eval(baseline)
     if base is not None:
         m = base["metrics"]
         lines.append(_row([f"baseline `{Path(baseline).name}`", "-", base.get("scenario", "-"),
-                           f"{base.get('episodes')} ep x seeds {base.get('seeds')}", _success_cell(m),
-                           *(_fmt(m.get(k), p) for k, _, p in TABLE_METRICS[1:]), _fmt(base.get("env_steps"), 0)]))
+                           f"{base.get('episodes')} ep x seeds {base.get('seeds')}", *metric_cells(m, TABLE_I),
+                           _fmt(base.get("env_steps"), 0)]))
     best = best_record(records)
     if best is not None:
+        success = METRICS["success_rate"].format(best["metrics"]["success_rate"])
         lines += ["", f"Best version: `iter_{best['iteration']}/cand_{best['chosen']}` "
-                      f"(success {_fmt(best['metrics']['success_rate'], 2)} on `{best['scenario']}`)."]
+                      f"(success {success} on `{best['scenario']}`)."]
     lines += ["", *weights_table(Path(run_dir), records, out, baseline)]
-    lines += ["## Every candidate", "", _row(["iteration", "candidate", "state", "success", "collision",
-                                             "formation (mean f)", "time [s]", "reward", "reply", "error"]),
-              "|" + "---|" * 10]
+    lines += ["## Every candidate", "", _row(["iteration", "candidate", "state",
+                                             *(m.label for m in metrics_of(CANDIDATES)), "reward", "reply", "error"]),
+              "|" + "---|" * (6 + len(CANDIDATES))]
     for r in records:
         for c in r["candidates"]:
             m = c.get("metrics") or {}
             mark = " (chosen)" if c["candidate"] == r["chosen"] else ""
             err = (c.get("error") or "")[:160]
             cdir = cand_dir(Path(run_dir), r["iteration"], c["candidate"])
-            lines.append(_row([r["iteration"], f"{c['candidate']}{mark}", c["state"], _success_cell(m),
-                               _fmt(m.get("collision_rate"), 2), _fmt(m.get("formation_error"), 4),
-                               _fmt(m.get("avg_time_s"), 2), link(cdir / "reward.py", out, "reward.py"),
+            lines.append(_row([r["iteration"], f"{c['candidate']}{mark}", c["state"], *metric_cells(m, CANDIDATES),
+                               link(cdir / "reward.py", out, "reward.py"),
                                link(cdir / "response.md", out, "response.md"), err]))
     reasons = [f"- iteration {r['iteration']}: {r['selection_reason']}" for r in records if r.get("selection_reason")]
     if reasons:
@@ -225,10 +211,21 @@ def markdown(run_dir: Path, run: dict, records: list[dict], baseline: str | Path
 
 
 def plot_metrics(records: list[dict], out: Path, baseline: str | Path | None = None) -> None:
-    fig, axes = plt.subplots(2, 3, figsize=(13, 7), constrained_layout=True)
+    fig = metrics_figure(records, baseline)
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+
+
+def metrics_figure(records: list[dict], baseline: str | Path | None = None):
+    """One panel per metric of TABLE_I_PLOT over the iterations."""
+    rows = math.ceil(len(TABLE_I_PLOT) / 3)
+    fig, axes = plt.subplots(rows, 3, figsize=(13, 3.5 * rows), constrained_layout=True, squeeze=False)
+    for ax in axes.flat[len(TABLE_I_PLOT):]:
+        ax.set_visible(False)
     base = baseline_eval(baseline)
     switch = next((r["iteration"] for r in records if r["phase"] == "online"), None)
-    for ax, (key, title, ylabel) in zip(axes.flat, PLOT_METRICS):
+    for ax, metric in zip(axes.flat, metrics_of(TABLE_I_PLOT)):
+        key = metric.key
         xs, ys, lo, hi = [], [], [], []
         for r in records:
             for c in r["candidates"]:
@@ -264,11 +261,11 @@ def plot_metrics(records: list[dict], out: Path, baseline: str | Path | None = N
                     transform=ax.transAxes, fontsize=8, color="0.3")
         if switch is not None and switch > 0:
             ax.axvline(switch - 0.5, color="tab:red", ls=":", lw=1, label="Algorithm 1 -> 2")
-        if key in RATES:
+        if metric.rate:
             ax.set_ylim(-0.03, 1.03)
-        ax.set_title(title)
+        ax.set_title(metric.title, fontsize=10)
         ax.set_xlabel("iteration")
-        ax.set_ylabel(ylabel, fontsize=9)
+        ax.set_ylabel(f"{metric.label}, {metric.better} is better", fontsize=9)
         ax.grid(alpha=0.3)
         if records:
             ax.set_xticks([r["iteration"] for r in records])
@@ -279,8 +276,7 @@ def plot_metrics(records: list[dict], out: Path, baseline: str | Path | None = N
             legend.setdefault(label, handle)
     if legend:
         fig.legend(legend.values(), legend.keys(), loc="outside lower center", ncol=min(len(legend), 5), fontsize=8)
-    fig.savefig(out, dpi=110)
-    plt.close(fig)
+    return fig
 
 
 def curve_logs(records: list[dict], run_dir: Path | None, baseline: str | Path | None):

@@ -64,6 +64,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, ValidationIn
 
 from fcca_mj import shipped
 from fcca_mj.evaluate import policy_actor, write_json_atomic
+from fcca_mj.metric_schema import METRICS, SELECTION, TUNING_LOG, metrics_of
 from fcca_mj.run_lock import RunLock
 from fcca_mj.train import TrainError, copy_policy, load_policy, make_config, train
 
@@ -430,13 +431,8 @@ def execute(jobs: list[dict], cfg: TuneConfig) -> list[dict]:
 # differ by what the policies do, not by the episodes drawn; what is left is the sampling error of a rate on
 # eval_episodes episodes, which the Wilson interval bounds.
 SUCCESS_BOUND = "success_rate_wilson_lower"  # the 95 % Wilson lower bound of success_rate on the eval episodes
-SELECTION_ORDER = (
-    (SUCCESS_BOUND, "higher"),
-    ("collision_rate", "lower"),
-    ("formation_error", "lower"),
-    ("avg_time_s", "lower"),
-    ("hazard_incidents", "lower"),  # a final tie-break, then the lower candidate index
-)
+# metric_schema.SELECTION, each by its `better`; success by its lower bound, so that luck on few episodes loses
+SELECTION_ORDER = tuple((SUCCESS_BOUND if key == "success_rate" else key, METRICS[key].better) for key in SELECTION)
 
 
 def success_interval(metrics: dict) -> dict:
@@ -642,19 +638,17 @@ def write_run_json(run_dir: Path, cfg: TuneConfig, designer, records: list[dict]
         "created": created, "updated": time.strftime("%Y-%m-%dT%H:%M:%S"), "git_revision": git_revision()})
 
 
-ROW_FORMAT = "{:>4} {:<6} {:<8} {:>6} {:>8} {:>9} {:>7} {:>10} {:>8} {:>8} {:>5}"
-HEADER = ROW_FORMAT.format("iter", "phase", "scenario", "chosen", "success", "collision", "hazard", "formation",
-                           "time[s]", "accel", "ok/K")
+ROW_FORMAT = "{:>4} {:<6} {:<8} {:>6} " + " ".join(f"{{:>{len(m.label)}}}" for m in metrics_of(TUNING_LOG)) + " {:>5}"
+HEADER = ROW_FORMAT.format("iter", "phase", "scenario", "chosen", *(m.label for m in metrics_of(TUNING_LOG)), "ok/K")
 
 
 def format_row(rec: dict) -> str:
     m = rec["metrics"] or {}
-    f = lambda key, p: "-" if m.get(key) is None else f"{m[key]:.{p}f}"  # noqa: E731
     n_ok = sum(1 for c in rec["candidates"] if c["state"] == "finished")
     return ROW_FORMAT.format(rec["iteration"], rec["phase"], rec["scenario"][:8],
-                             "-" if rec["chosen"] is None else rec["chosen"], f("success_rate", 2),
-                             f("collision_rate", 2), f("hazard_incidents", 2), f("formation_error", 4),
-                             f("avg_time_s", 2), f("avg_accel", 3), f"{n_ok}/{len(rec['candidates'])}")
+                             "-" if rec["chosen"] is None else rec["chosen"],
+                             *(metric.format(m.get(metric.key)) for metric in metrics_of(TUNING_LOG)),
+                             f"{n_ok}/{len(rec['candidates'])}")
 
 
 def tune(cfg: TuneConfig, root: str | Path | None = None, resume: bool = False, log=print) -> dict:

@@ -80,9 +80,9 @@ def test_report_weights_links_and_figure(tmp_path):
     out = tmp_path / "report_out"  # elsewhere than the run: the links must still resolve
     paths = write_report(run_dir, baseline=human, out=out)
     md = paths["report"].read_text()
-    # Table I with the success interval: 17/20 -> [0.64, 0.95]; the baseline's 80/100 -> [0.71, 0.87]
-    assert "| 2 | online | complex | 0 (2/2 ok) | 0.85 [0.64, 0.95] |" in md
-    assert "| baseline `human` | - | complex | 100 ep x seeds [0] | 0.80 [0.71, 0.87] |" in md
+    # Table I with the success interval: 17/20 -> [0.640, 0.948]; the baseline's 80/100 -> [0.711, 0.867]
+    assert "| 2 | online | complex | 0 (2/2 ok) | 0.850 [0.640, 0.948] |" in md
+    assert "| baseline `human` | - | complex | 100 ep x seeds [0] | 0.800 [0.711, 0.867] |" in md
     # the weights side by side: one row per chosen version, one column per term
     table = md.split("## Reward terms and weights per version")[1].split("## Every candidate")[0]
     header = next(line for line in table.splitlines() if line.startswith("| iteration"))
