@@ -22,6 +22,7 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 from fcca_mj import PROMPTS
+from fcca_mj.metric_schema import DESIGNER_HISTORY, METRICS, metrics_of
 from fcca_mj.observe import prompt_context
 
 class PromptError(ValueError):
@@ -87,28 +88,7 @@ def render(name: str, /, directory: Path | None = None, **values) -> str:
 
 
 # --- tables ------------------------------------------------------------------
-
-# metric key -> (short label, meaning shown to the designer). Keys follow fcca_mj.metrics.aggregate.
-METRIC_INFO: dict[str, tuple[str, str]] = {
-    "success_rate": ("success", "fraction of episodes where every robot arrived with no collision (higher is better)"),
-    "collision_rate": ("collision", "fraction of episodes that ended in a collision (lower is better)"),
-    "obstacle_collision_rate": ("obstacle coll.", "fraction of episodes with a robot-obstacle collision"),
-    "robot_collision_rate": ("robot coll.", "fraction of episodes with a robot-robot collision"),
-    "timeout_rate": ("timeout", "fraction of episodes that hit the time limit without success"),
-    "out_of_bounds_rate": ("out of bounds", "fraction of episodes where a robot left the arena"),
-    "unstable_rate": ("unstable", "fraction of episodes ended because the physics blew up"),
-    "hazard_incidents": ("hazard", "entries into an obstacle's hazard zone per episode (lower is better)"),
-    "hazard_steps": ("hazard steps", "robot-decisions spent inside a hazard zone per episode"),
-    "formation_error": ("formation", "mean formation error f until arrival (0 = perfect triangle, lower is better)"),
-    "formation_error_sum": ("formation sum", "sum of f over the decisions until arrival"),
-    "avg_time_s": ("time [s]", "time until the last robot arrives, successful episodes only (lower is better)"),
-    "avg_accel": ("accel [m/s^2]", "mean |acceleration| of the robots until arrival (lower is steadier)"),
-    "episodes": ("episodes", "evaluation episodes"),
-}
-
-# columns of the history table, in priority order of the requirements
-HISTORY_METRICS = ("success_rate", "collision_rate", "timeout_rate", "hazard_incidents", "formation_error",
-                   "avg_time_s", "avg_accel")
+# the metrics' order, column labels and meanings come from fcca_mj.metric_schema
 
 
 def fmt(value) -> str:
@@ -140,8 +120,9 @@ def metrics_table(metrics: Mapping | None) -> str:
     """The latest evaluation metrics as a markdown table (metric, value, meaning)."""
     if not metrics:
         return "(no metrics)"
-    keys = [k for k in METRIC_INFO if k in metrics] + sorted(k for k in metrics if k not in METRIC_INFO)
-    rows = [(k, metrics[k], METRIC_INFO.get(k, ("", ""))[1]) for k in keys if not isinstance(metrics[k], (dict, list))]
+    keys = [k for k in METRICS if k in metrics] + sorted(k for k in metrics if k not in METRICS)
+    rows = [(k, metrics[k], METRICS[k].meaning if k in METRICS else "") for k in keys
+            if not isinstance(metrics[k], (dict, list))]
     return _table(("metric", "value", "meaning"), rows)
 
 
@@ -174,14 +155,14 @@ def history_table(history: Sequence[Mapping] | None) -> str:
     if not history:
         return "(no earlier iterations)"
     has_cand = any("candidate" in h for h in history)
-    header = ["iteration", *(["candidate"] if has_cand else []), *(METRIC_INFO[k][0] for k in HISTORY_METRICS),
-              "reward terms", "note"]
+    header = ["iteration", *(["candidate"] if has_cand else []),
+              *(metric.label for metric in metrics_of(DESIGNER_HISTORY)), "reward terms", "note"]
     rows = []
     for h in history:
         m = h.get("metrics") or {}
         terms = _weights_text(h.get("weights")) or ", ".join(h.get("components") or ())
         rows.append([h.get("iteration"), *([h.get("candidate")] if has_cand else []),
-                     *(m.get(k) for k in HISTORY_METRICS), terms or "", h.get("note", "")])
+                     *(m.get(k) for k in DESIGNER_HISTORY), terms or "", h.get("note", "")])
     return _table(header, rows)
 
 

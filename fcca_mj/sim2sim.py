@@ -45,6 +45,7 @@ import numpy as np
 from fcca_mj.confidence import paired_difference_interval
 from fcca_mj.deploy import ObsParams, VelocityEstimator, build_inputs, flat_act
 from fcca_mj.evaluate import run_episodes
+from fcca_mj.metric_schema import METRICS, REQUIRED, SIM2SIM_TABLE, metrics_of
 from fcca_mj.metrics import EpisodeMetrics, eval_report, git_revision
 from fcca_mj.scenario import ScenarioConfig, episode_seed, make_scenario
 from fcca_mj.task import FCCATask
@@ -52,8 +53,7 @@ from fcca_mj.task import FCCATask
 SCHEMA = "fcca-mj/sim2sim/v2"
 ActFn = Callable[[dict], np.ndarray]  # inputs (B, ...) -> actions (B, 2)
 
-COMPARED = ("success_rate", "collision_rate", "timeout_rate", "hazard_incidents", "formation_error",
-            "formation_error_sum", "avg_time_s", "avg_accel")
+COMPARED = REQUIRED  # every metric an eval report carries
 
 
 class Sim2SimError(ValueError):
@@ -485,28 +485,33 @@ def run_sim2sim(policy: str | Path | ActFn, cfg: ScenarioConfig, *, episodes: in
 
 def format_report(report: dict) -> str:
     """One row per profile against the reference, its checks, and the verdict, for the terminal."""
-    pct = lambda v: "-" if v is None else f"{100 * v:5.1f}"  # noqa: E731
-    dpct = lambda v: "" if v is None else f" ({100 * v:+.1f})"  # noqa: E731
+    columns = metrics_of(SIM2SIM_TABLE)
+    widths = [max(15 if m.rate else 12, len(m.heading(percent=True))) for m in columns]
+
+    def row(label: str, metrics: dict, difference: dict | None = None) -> str:
+        """Rates in %, with the difference to the reference in points."""
+        cells = []
+        for m, width in zip(columns, widths):
+            text = m.format(metrics.get(m.key), percent=True)
+            if difference is not None and m.rate and difference.get(m.key) is not None:
+                text += f" ({m.format(difference[m.key], percent=True, signed=True)})"
+            cells.append(f"{text:>{width}}")
+        return f"  {label:<18} " + " ".join(cells)
+
     pert = {k: v for k, v in report["perturbation"].items() if v != getattr(Perturbation(), k)}
-    rm = report["reference"]["metrics"]
     lines = [f"sim2sim {report['policy']} on {report['scenario']}: {report['episodes']} episodes, seed "
              f"{report['seed']}, perturbation {pert or 'none'}",
-             f"  {'profile':<18} {'success %':>15} {'collision %':>15} {'timeout %':>15} {'formation f':>12}  verdict",
-             f"  {'reference planar':<18} {pct(rm['success_rate']):>15} {pct(rm['collision_rate']):>15} "
-             f"{pct(rm['timeout_rate']):>15} {rm['formation_error']:>12.4f}"]
+             f"  {'profile':<18} " + " ".join(f"{m.heading(percent=True):>{w}}" for m, w in zip(columns, widths))
+             + "  verdict",
+             row("reference planar", report["reference"]["metrics"])]
     for name, r in report["profiles"].items():
-        m, d = r["report"]["metrics"], r["difference"]
-        cells = [pct(m[k]) + dpct(d[k]) for k in ("success_rate", "collision_rate", "timeout_rate")]
-        lines.append(f"  {name:<18} {cells[0]:>15} {cells[1]:>15} {cells[2]:>15} {m['formation_error']:>12.4f}  "
-                     f"{r['verdict']}")
+        lines.append(row(name, r["report"]["metrics"], r["difference"]) + f"  {r['verdict']}")
     for name, r in report["profiles"].items():
         lines.append(f"  {name}: {r['text']}")
         if "wheel_tracking_error" in r:
-            sat = r["torque_saturation"]
-            err = r["wheel_tracking_error"]
-            lines.append(f"    wheel-speed tracking error (mean |w - w*| / w_max) "
-                         f"{'-' if err is None else f'{err:.4f}'}, any motor torque-saturated "
-                         f"{'-' if sat is None else f'{100 * sat:.1f} %'} of the time")
+            err, sat = METRICS["wheel_tracking_error"], METRICS["torque_saturation"]
+            saturated = "-" if r[sat.key] is None else f"{sat.format(r[sat.key], percent=True)} %"
+            lines.append(f"    {err.title}: {err.format(r[err.key])}; {sat.title}: {saturated}")
         pr = r["paired"]
         lines.append(f"    paired: both succeed {pr['both_succeed']}, reference only {pr['reference_only']}, "
                      f"{name} only {pr['candidate_only']}, neither {pr['neither']}")
