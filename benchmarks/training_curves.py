@@ -18,11 +18,14 @@ from pathlib import Path
 import matplotlib
 import numpy as np
 
+from fcca_mj.metric_schema import METRICS
+
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
-COLUMNS = ("eval_success", "eval_collision", "eval_formation")
-TITLES = ("evaluation success rate", "evaluation collision rate", "formation error (mean f)")
+# train_log.csv's in-training evaluation columns and the metric each one logs
+LOGGED = {"eval_success": "success_rate", "eval_collision": "collision_rate", "eval_formation": "formation_error"}
+COLUMNS = tuple(LOGGED)
 
 
 def read_log(run: Path) -> dict[str, np.ndarray]:
@@ -56,12 +59,13 @@ def main() -> None:
             if len(paths) > 1:
                 ax.fill_between(steps, np.nanmin(g[col], axis=0), np.nanmax(g[col], axis=0), alpha=0.2,
                                 color=line.get_color(), linewidth=0)
-    for ax, title in zip(axes, TITLES):
+    for ax, col in zip(axes, COLUMNS):
+        metric = METRICS[LOGGED[col]]
         ax.set_xlabel("environment steps [k]")
-        ax.set_title(title)
+        ax.set_title(f"evaluation {metric.title}")
         ax.grid(alpha=0.3)
-    for ax in axes[:2]:
-        ax.set_ylim(-0.05, 1.05)
+        if metric.rate:
+            ax.set_ylim(-0.05, 1.05)
     axes[0].legend(fontsize=7, title="line: mean, band: min-max", title_fontsize=7)
     fig.tight_layout()
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)

@@ -31,6 +31,7 @@ from pathlib import Path
 from fcca_mj import REWARDS
 from fcca_mj.cli import _parse_sets
 from fcca_mj.evaluate import evaluate, policy_actor, write_json_atomic
+from fcca_mj.metric_schema import TABLE_I, metrics_of
 from fcca_mj.metrics import git_revision
 from fcca_mj.reward_api import load_reward
 from fcca_mj.scenario import load_scenario
@@ -41,20 +42,18 @@ SCHEMA = "fcca-mj/bench/tune-quality/v1"
 TINY_TRAIN = {"n_envs": 4, "n_steps": 32, "batch_size": 64, "n_epochs": 2, "eval_every": 128, "eval_episodes": 2,
               "final_eval_episodes": 2}
 PROTOCOL_SEEDS = (0, 1, 2)
-COLUMNS = (("success_rate", "success", 2), ("collision_rate", "collision", 2), ("avg_time_s", "time [s]", 2),
-           ("formation_error", "formation (mean f)", 4), ("formation_error_sum", "formation (sum f)", 1),
-           ("hazard_incidents", "hazard / ep", 2))
+COLUMNS = metrics_of(TABLE_I)  # the columns of `fcca-mj report`'s Table I
 
 
-def _fmt(v, p):
-    return "-" if v is None else f"{v:.{p}f}"
+def _cells(metrics: dict) -> list[str]:
+    return [m.format(metrics.get(m.key)) for m in COLUMNS]
 
 
 def protocol(policy, label: str, tier: str, args, out: Path) -> dict:
     """The policy on seeds 0-2 x --protocol-episodes (the loop itself decides on 20 episodes of one seed)."""
     report = evaluate(load_scenario(args.scenario), tier, policy_actor(load_policy(policy)), label,
                       seeds=list(PROTOCOL_SEEDS), n_per_seed=args.protocol_episodes, progress=False, out=out)
-    return {k: report["metrics"].get(k) for k, _, _ in COLUMNS}
+    return {m.key: report["metrics"].get(m.key) for m in COLUMNS}
 
 
 def same_human_run(run: Path, tc) -> dict:
@@ -142,7 +141,8 @@ def main() -> None:
             total_steps += (res.get("train_status") or {}).get("env_steps") or 0
         lineage_steps += r.get("env_steps") or 0
         rows.append({"iteration": r["iteration"], "chosen": r["chosen"], "env_steps": r.get("env_steps"),
-                     "lineage_env_steps": lineage_steps, **{k: (r.get("metrics") or {}).get(k) for k, _, _ in COLUMNS}})
+                     "lineage_env_steps": lineage_steps,
+                     **{m.key: (r.get("metrics") or {}).get(m.key) for m in COLUMNS}})
         if args.protocol_episodes and r["chosen"] is not None:
             version = f"iter_{r['iteration']}/cand_{r['chosen']}"
             rows[-1]["protocol"] = protocol(root / name / version / "policy.zip", f"ppo:{name}/{version}", cfg["tier"],
@@ -167,7 +167,7 @@ def main() -> None:
                           seeds=[cfg["seed"]], n_per_seed=cfg["eval_episodes"], progress=False,
                           out=out / "human_eval.json", extra={"env_steps": status.get("env_steps")})
         human = {"env_steps": status.get("env_steps"), "stop_reason": status.get("stop_reason"),
-                 **{k: report["metrics"].get(k) for k, _, _ in COLUMNS}}
+                 **{m.key: report["metrics"].get(m.key) for m in COLUMNS}}
         if args.protocol_episodes:
             human["protocol"] = protocol(hdir, "ppo:human", cfg["tier"], args, out / "protocol_human.json")
 
@@ -182,7 +182,7 @@ def main() -> None:
               "run_dir": str(root / name),
               "wall_time_s": round(time.perf_counter() - t0, 1), "git_revision": git_revision(), "tiny": args.tiny}
     write_json_atomic(out / "tune_quality.json", result)
-    head = ["version", "env steps", *(t for _, t, _ in COLUMNS)]
+    head = ["version", "env steps", *(m.label for m in COLUMNS)]
     lines = [f"# Tuning quality: scripted designer from goal_only on `{args.scenario}`", "",
              f"{cfg['candidates']} candidate(s) x {cfg['total_steps']} steps per iteration; every version evaluated "
              f"on the same {cfg['eval_episodes']} episodes (seed {cfg['seed']}). The human reward was given "
@@ -203,17 +203,16 @@ def main() -> None:
              "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in rows:
         lines.append("| " + " | ".join([f"iter {r['iteration']} (cand {r['chosen']})", str(r["lineage_env_steps"]),
-                                        *(_fmt(r[k], p) for k, _, p in COLUMNS)]) + " |")
+                                        *_cells(r)]) + " |")
     if human:
-        lines.append("| " + " | ".join(["human", str(human["env_steps"]), *(_fmt(human[k], p) for k, _, p in COLUMNS)])
-                     + " |")
+        lines.append("| " + " | ".join(["human", str(human["env_steps"]), *_cells(human)]) + " |")
     checked = [(f"iter {r['iteration']} (cand {r['chosen']})", r["protocol"]) for r in rows if r.get("protocol")]
     checked += [("human", human["protocol"])] if human and human.get("protocol") else []
     if checked:
         lines += ["", f"The same policies on the protocol's seeds {', '.join(map(str, PROTOCOL_SEEDS))} x "
                   f"{args.protocol_episodes} episodes:", "", "| " + " | ".join(head[:1] + head[2:]) + " |",
                   "|" + "---|" * (len(head) - 1)]
-        lines += ["| " + " | ".join([label, *(_fmt(m.get(k), p) for k, _, p in COLUMNS)]) + " |" for label, m in checked]
+        lines += ["| " + " | ".join([label, *_cells(m)]) + " |" for label, m in checked]
     (out / "tune_quality.md").write_text("\n".join(lines) + "\n", encoding="utf-8")
     print("\n".join(lines))
     print(f"\nwrote {out / 'tune_quality.json'} and {out / 'tune_quality.md'}")
