@@ -35,7 +35,8 @@ from fcca_mj.metrics import git_revision
 from fcca_mj.reward_api import load_reward
 from fcca_mj.scenario import load_scenario
 from fcca_mj.train import load_policy, make_config, train
-from fcca_mj.tune import TuneConfig, load_run, make_tune_config, read_json, resume_config, tune
+from fcca_mj.tune import TuneConfig, load_run, make_tune_config, resume_config, tune
+from fcca_mj.tune_store import read_json
 
 SCHEMA = "fcca-mj/bench/tune-quality/v1"
 TINY_TRAIN = {"n_envs": 4, "n_steps": 32, "batch_size": 64, "n_epochs": 2, "eval_every": 128, "eval_episodes": 2,

@@ -37,7 +37,8 @@ import matplotlib.pyplot as plt  # noqa: E402
 
 from fcca_mj import REWARDS, shipped  # noqa: E402
 from fcca_mj.designers.scripted import read_weights  # noqa: E402
-from fcca_mj.tune import SELECTION_ORDER, best_record, cand_dir, load_run, read_json, success_interval  # noqa: E402
+from fcca_mj.tune import SELECTION_ORDER, best_record, load_run, success_interval  # noqa: E402
+from fcca_mj.tune_store import cand_dir, read_json  # noqa: E402
 
 # (metric key, column title, decimals)
 TABLE_METRICS = (

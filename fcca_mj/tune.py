@@ -1,7 +1,7 @@
 """The LLM reward-design loop: the paper's Algorithms 1 and 2, K candidates per iteration, resumable.
 
-Read top to bottom (CleanRL style): config -> storage helpers -> one candidate (train, evaluate,
-component statistics; runs in a worker) -> the design step -> selection -> the loop.
+Read top to bottom (CleanRL style): config -> one candidate (train, evaluate, component statistics;
+runs in a worker) -> the design step -> selection -> the loop. Where each file goes: fcca_mj/tune_store.py.
 
 Iterations k = 0 .. iterations-1 (the total, both phases together):
 
@@ -21,22 +21,11 @@ Iteration k (k > 0) designs K candidates from the feedback on the chosen version
 iteration that has one; every candidate is trained and evaluated (in parallel local processes or on
 Ray); the chosen one is the best by `SELECTION_ORDER` (metrics only, never reward magnitude).
 
-Storage (a version is never edited in place; <root> defaults to runs/tune, <runs_root> to runs/train):
-
-    <root>/<run>/run.json                      config, designer, seeds, chosen per iteration, state
-                                               (running | waiting | finished | failed)
-    <root>/<run>/iter_<k>/iteration.json       the iteration's record; written last: iteration complete
-    <root>/<run>/iter_<k>/cand_<j>/            reward.py, eval.json, components.json, result.json,
-                                               prompt.md, response.md, attempt_<a>/..., attempts.json,
-                                               design.json, done; policy.zip (+ vecnormalize.pkl) and
-                                               train_log.csv if chosen
-    <runs_root>/<run>/iter_<k>/cand_<j>/       the training run dir (TensorBoard, checkpoints, train_log.csv)
-
-A candidate is built in `iter_<k>/.cand_<j>.partial/` and renamed to `cand_<j>` (one `os.replace`)
-once its `result.json` and `done` marker are written, so `cand_<j>` exists only complete; every JSON
-is written through a temporary file and a rename. `resume` skips complete iterations and candidates,
-reuses a finished design step (`design.json`), resumes a training run from its checkpoint, and redoes
-everything else; the loop always ends after `iterations` iterations.
+Every version is stored as `fcca_mj.tune_store` lays it out: a candidate appears as
+`iter_<k>/cand_<j>` only complete, an iteration only once its `iteration.json` is written. `resume`
+skips complete iterations and candidates, reuses a finished design step (`design.json`), resumes a
+training run from its checkpoint, and redoes everything else; the loop always ends after
+`iterations` iterations.
 
 The `manual` designer writes each request into `iter_<k>/.cand_<j>.partial/attempt_<a>/prompt.md`
 and, when no `response.md` is there yet, the run stops with state "waiting" before anything of
@@ -47,7 +36,6 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
-import json
 import math
 import multiprocessing
 import os
@@ -66,6 +54,8 @@ from fcca_mj import shipped
 from fcca_mj.evaluate import policy_actor, write_json_atomic
 from fcca_mj.run_lock import RunLock
 from fcca_mj.train import TrainError, copy_policy, load_policy, make_config, train
+from fcca_mj.tune_store import (cand_dir, completed_iteration, is_complete, iter_dir, move_aside, read_json,
+                                staging_dir, write_text_atomic)
 
 RUN_SCHEMA = "fcca-mj/tune-run/v1"
 ITERATION_SCHEMA = "fcca-mj/tune-iteration/v1"
@@ -168,43 +158,7 @@ def runs_root(cfg: TuneConfig) -> Path:
     return Path(cfg.runs_root or os.environ.get("FCCA_RUNS_DIR") or DEFAULT_RUNS_ROOT)
 
 
-# --- 2. storage helpers ------------------------------------------------------------------------------------
-def read_json(path: str | Path) -> dict:
-    return json.loads(Path(path).read_text(encoding="utf-8"))
-
-
-def write_text_atomic(path: Path, text: str) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(text, encoding="utf-8")
-    os.replace(tmp, path)
-
-
-def iter_dir(run_dir: Path, k: int) -> Path:
-    return run_dir / f"iter_{k}"
-
-
-def cand_dir(run_dir: Path, k: int, j: int) -> Path:
-    return iter_dir(run_dir, k) / f"cand_{j}"
-
-
-def staging_dir(run_dir: Path, k: int, j: int) -> Path:
-    return iter_dir(run_dir, k) / f".cand_{j}.partial"
-
-
-def is_complete(cand: Path) -> bool:
-    return (cand / "done").is_file() and (cand / "result.json").is_file()
-
-
-def move_aside(path: Path) -> Path:
-    """Rename an unusable leftover out of the way (never deleted: it may hold hours of training)."""
-    n = 1
-    while (dest := path.with_name(f"{path.name}.stale-{n}")).exists():
-        n += 1
-    os.replace(path, dest)
-    return dest
-
-
-# --- 3. one candidate: train, evaluate, component statistics (runs in a worker process) ----------------------
+# --- 2. one candidate: train, evaluate, component statistics (runs in a worker process) ----------------------
 class ComponentStats:
     """Per-component reward statistics over agent-steps: mean, std, min, max, and each term's share of the
     summed mean magnitudes (the `(total)` row is the reward itself, before the team mixing)."""
@@ -373,7 +327,7 @@ def run_candidate(job: dict) -> dict:
     return finalize_candidate(staging, final, result)
 
 
-# --- 4. executing candidates: in-process, local processes, or Ray ---------------------------------------------
+# --- 3. executing candidates: in-process, local processes, or Ray ---------------------------------------------
 def require_ray():
     try:
         import ray
@@ -425,7 +379,7 @@ def execute(jobs: list[dict], cfg: TuneConfig) -> list[dict]:
         return runner.run(jobs)
 
 
-# --- 5. selection: metrics, never reward magnitude --------------------------------------------------------------
+# --- 4. selection: metrics, never reward magnitude --------------------------------------------------------------
 # Every candidate is evaluated on the same episodes (evaluation seed = the run's seed), so their success rates
 # differ by what the policies do, not by the episodes drawn; what is left is the sampling error of a rate on
 # eval_episodes episodes, which the Wilson interval bounds.
@@ -515,7 +469,7 @@ def selection_reason(results: list[dict]) -> str:
     return f"{head}: a full tie with {other_name}, chosen by the lower candidate index"
 
 
-# --- 6. the design step (main process) --------------------------------------------------------------------------
+# --- 5. the design step (main process) --------------------------------------------------------------------------
 def build_designer(cfg: TuneConfig, run_dir: Path):
     """The designer, built before anything else so a missing key or server fails before any training."""
     from fcca_mj.designers import make_designer
@@ -604,7 +558,7 @@ def use_start_reward(cfg: TuneConfig, staging: Path) -> None:
                                                 "start_reward": str(path), "attempts": 0, "kinds": [], "error": None})
 
 
-# --- 7. the loop ------------------------------------------------------------------------------------------------
+# --- 6. the loop ------------------------------------------------------------------------------------------------
 def phase_of(cfg: TuneConfig, k: int, records: list[dict]) -> tuple[str, str]:
     """("init", init_scenario) while Algorithm 1 runs, else ("online", scenario)."""
     reached = any(r["phase"] == "init" and r["chosen"] is not None and (r["metrics"]["success_rate"] or 0) >= cfg.eta
@@ -861,10 +815,10 @@ def load_run(run_dir: str | Path) -> tuple[dict, list[dict]]:
     run = read_json(run_dir / "run.json")
     records = []
     for k in range(run["config"]["iterations"]):
-        p = iter_dir(run_dir, k) / "iteration.json"
-        if not p.exists():
+        rec = completed_iteration(run_dir, k)
+        if rec is None:
             break
-        records.append(read_json(p))
+        records.append(rec)
     return run, records
 
 
