@@ -2,6 +2,10 @@
 
 Read top to bottom (CleanRL style): config -> one candidate (train, evaluate, component statistics;
 runs in a worker) -> the design step -> selection -> the loop. Where each file goes: fcca_mj/tune_store.py.
+`tune` opens the run (`open_run`), then runs each iteration not complete yet as four steps:
+`plan_iteration` (phase, scenarios, the base version, warm start), `design_candidates`,
+`train_and_evaluate`, `record_iteration` (selection, the chosen policy, iteration.json); `finish_run`
+writes the outcome.
 
 Iterations k = 0 .. iterations-1 (the total, both phases together):
 
@@ -45,7 +49,7 @@ import time
 import traceback
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
-from typing import Literal
+from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, ValidationInfo, field_validator
@@ -56,6 +60,12 @@ from fcca_mj.run_lock import RunLock
 from fcca_mj.train import TrainError, copy_policy, load_policy, make_config, train
 from fcca_mj.tune_store import (cand_dir, completed_iteration, is_complete, iter_dir, move_aside, read_json,
                                 staging_dir, write_text_atomic)
+
+if TYPE_CHECKING:
+    from collections.abc import Callable
+
+    from fcca_mj.designers import Designer
+    from fcca_mj.scenario import ScenarioConfig
 
 RUN_SCHEMA = "fcca-mj/tune-run/v1"
 ITERATION_SCHEMA = "fcca-mj/tune-iteration/v1"
@@ -611,15 +621,34 @@ def format_row(rec: dict) -> str:
                              f("avg_time_s", 2), f("avg_accel", 3), f"{n_ok}/{len(rec['candidates'])}")
 
 
-def tune(cfg: TuneConfig, root: str | Path | None = None, resume: bool = False, log=print) -> dict:
-    """Run (or resume) a tuning run; returns the final run.json. Raises TuneError for bad input."""
-    from fcca_mj.designers import AwaitingReply, ReplayExhausted
+@dataclasses.dataclass
+class TuneRun:
+    """What every step of one run shares: its config (paths made absolute), designer, scenarios and log."""
+
+    cfg: TuneConfig
+    run_dir: Path
+    designer: Designer
+    created: str
+    scenarios: dict[str, ScenarioConfig]
+    log: Callable[[str], object]
+
+    @property
+    def train_root(self) -> Path:
+        return Path(self.cfg.runs_root) / self.cfg.run
+
+    def write_state(self, records: list[dict], state: str, error: str | None = None,
+                    waiting: list[dict] | None = None) -> None:
+        write_run_json(self.run_dir, self.cfg, self.designer, records, state, self.created, error=error,
+                       waiting=waiting)
+
+    def stored(self) -> dict:
+        return read_json(self.run_dir / "run.json")
+
+
+def check_inputs(cfg: TuneConfig) -> dict[str, ScenarioConfig]:
+    """Load everything the run names (scenarios, Ray, start reward and policy); -> the scenarios by name."""
     from fcca_mj.scenario import load_scenario
 
-    run_dir = rewards_root(root) / cfg.run
-    if resume and not (run_dir / "run.json").exists():
-        raise TuneError(f"--resume: {run_dir}/run.json does not exist; start a new run instead")
-    # everything that can fail on input fails here, before any training
     scenarios = {name: load_scenario(name) for name in {cfg.init_scenario, cfg.scenario, cfg.train_scenario} if name}
     if cfg.backend == "ray":
         require_ray()
@@ -634,15 +663,11 @@ def tune(cfg: TuneConfig, root: str | Path | None = None, resume: bool = False, 
             resolve_policy(cfg.start_policy)
         except TrainError as err:
             raise TuneError(f"start_policy: {err}") from None
-    designer = build_designer(cfg, run_dir)
-    if resume:
-        created = read_json(run_dir / "run.json").get("created", "")
-    else:
-        if (run_dir / "run.json").exists():
-            raise TuneError(f"{run_dir} already holds a run; resume it with --resume {run_dir} or choose another --run")
-        run_dir.mkdir(parents=True, exist_ok=True)
-        created = time.strftime("%Y-%m-%dT%H:%M:%S")
-    # paths are stored absolute so that `--resume` works from any directory
+    return scenarios
+
+
+def with_absolute_paths(cfg: TuneConfig) -> TuneConfig:
+    """The config as run.json stores it: paths absolute, so that `--resume` works from any directory."""
     absolute = {"runs_root": str(runs_root(cfg).resolve())}
     for key in ("start_reward", "start_policy", "replay_from", "train_scenario"):
         value = getattr(cfg, key)
@@ -651,152 +676,232 @@ def tune(cfg: TuneConfig, root: str | Path | None = None, resume: bool = False, 
         path = Path(value) if key == "train_scenario" else shipped(value)  # rewards/goal_only from anywhere
         if path.exists():
             absolute[key] = str(path.resolve())
-    cfg = cfg.model_copy(update=absolute)
-    train_root = Path(cfg.runs_root) / cfg.run
-    if not resume and train_root.exists():  # leftovers of an earlier run of this name must not be reused
-        log(f"moved the earlier training dirs {train_root} aside to {move_aside(train_root)}")
-    records: list[dict] = []
-    if not resume:
-        write_run_json(run_dir, cfg, designer, records, "running", created)
-    log(f"tuning run {run_dir} ({designer.name}, model {designer.model}): {cfg.iterations} iterations x "
-        f"{cfg.candidates} candidates x {cfg.total_steps} steps; selection: "
-        + " > ".join(n for n, _ in SELECTION_ORDER))
-    log(HEADER)
-    with RunLock(run_dir, TuneError), CandidateRunner(cfg) as runner:
-        if resume:  # e.g. no longer "waiting" once the replies are there
-            write_run_json(run_dir, cfg, designer, load_run(run_dir)[1], "running", created)
-        for k in range(cfg.iterations):
-            idir = iter_dir(run_dir, k)
-            if (idir / "iteration.json").exists():  # complete: skip
-                records.append(read_json(idir / "iteration.json"))
-                log(format_row(records[-1]) + "  (done before)")
-                continue
-            phase, scenario_name = phase_of(cfg, k, records)
-            if phase == "online" and records and records[-1]["phase"] == "init":
-                last = records[-1]
-                reached = last["chosen"] is not None and k < cfg.init_iterations
-                log("  Algorithm 1 done: " + (f"success {last['metrics']['success_rate']:.2f} >= eta {cfg.eta}"
-                                              if reached else f"{cfg.init_iterations} iteration(s) used without "
-                                              f"success >= eta {cfg.eta}") + f"; Algorithm 2 on {cfg.scenario}")
-            scenario = scenarios[scenario_name]
-            train_scenario = cfg.train_scenario if phase == "online" and cfg.train_scenario else scenario_name
-            base = next((r for r in reversed(records) if r["chosen"] is not None), None)
-            # a version that never succeeds has no skill to pass on, and its action head may sit saturated
-            # past the clip, where PPO hardly moves it (docs/results.md): such a version is not warm-started from
-            base_success = (base["metrics"].get("success_rate") or 0.0) if base else 0.0
-            warm = base is not None and base_success >= cfg.warm_start_min_success
-            if base is not None and not warm:
-                log(f"  iter {k}: iter_{base['iteration']}/cand_{base['chosen']} has success "
-                    f"{base_success:.2f} < warm_start_min_success {cfg.warm_start_min_success}: "
-                    + (f"training from {cfg.start_policy}" if cfg.start_policy else "training from scratch"))
-            init_from = (str(cand_dir(run_dir, base["iteration"], base["chosen"]) / "policy.zip") if warm
-                         else cfg.start_policy)
-            # across scenarios `init_from` copies the actor and re-initializes the critic's input layer
-            # (train.warm_start); each training dir's warm_start.json names the layers left fresh
-            base_train = base.get("train_scenario", base["scenario"]) if base else None
-            transfer = ({"from": init_from, "from_scenario": base_train, "to_scenario": train_scenario}
-                        if warm and base_train != train_scenario else None)
-            n_cand = 1 if (k == 0 and cfg.start_reward) else cfg.candidates
-            # a warm-started candidate already drives to the goal: it trains on the full scenario at once
-            train_kwargs = {"final_eval_episodes": cfg.eval_episodes, **({"curriculum": "none"} if init_from else {}),
-                            **cfg.train_overrides,
-                            **(cfg.warm_train_overrides if warm else {}), "scenario": train_scenario,
-                            "tier": cfg.tier, "total_steps": cfg.total_steps,
-                            "seed": cfg.seed + k, "init_from": init_from}
-            team_reward = make_config(**train_kwargs).team_reward
-            jobs, waiting = [], []
-            for j in range(n_cand):
-                final, staging = cand_dir(run_dir, k, j), staging_dir(run_dir, k, j)
-                if is_complete(final):
-                    continue
-                if final.exists():  # a cand dir without its marker cannot come from this code; keep it, redo
-                    move_aside(final)
-                # an interrupted design step: nothing in it is a version yet; but a manual one holds the
-                # requests and the replies the person saved, and asking again reads them back
-                if staging.exists() and not (staging / "design.json").exists() and designer.name != "manual":
-                    shutil.rmtree(staging)
-                staging.mkdir(parents=True, exist_ok=True)
-                if not (staging / "design.json").exists():
-                    try:
-                        if k == 0 and cfg.start_reward:
-                            use_start_reward(cfg, staging)
-                        else:
-                            design_candidate(cfg, designer, design_request(cfg, k, j, scenario, base, records),
-                                             staging)
-                    except ReplayExhausted as err:
-                        write_run_json(run_dir, cfg, designer, records, "failed", created, error=str(err))
-                        raise TuneError(str(err)) from None
-                    except AwaitingReply as err:  # the other candidates' requests are written out too
-                        waiting.append({"iteration": k, "candidate": j, "prompt": str(err.prompt),
-                                        "response": str(err.response)})
-                        continue
-                    except DesignerOutage as err:
-                        error = (f"iter {k} cand {j}: {err}; nothing was consumed: continue with `fcca-mj tune "
-                                 f"--resume {run_dir}` once the API answers (--timeout raises the client timeout)")
-                        write_run_json(run_dir, cfg, designer, records, "failed", created, error=error)
-                        log(f"  {error}")
-                        return read_json(run_dir / "run.json")
-                tdir = train_root / f"iter_{k}" / f"cand_{j}"
-                jobs.append({"iteration": k, "candidate": j, "phase": phase, "scenario": scenario_name,
-                             "staging": str(staging), "final": str(final), "label": f"ppo:{cfg.run}/iter_{k}/cand_{j}",
-                             "train_dir": str(tdir), "train": {**train_kwargs, "reward": str(tdir / "reward.py")},
-                             "eval": {"seed": cfg.seed, "episodes": cfg.eval_episodes, "tier": cfg.tier,
-                                      "team_reward": team_reward,
-                                      "extra": {"run": cfg.run, "iteration": k, "candidate": j, "phase": phase,
-                                                "designer": designer.name, "model": designer.model,
-                                                "reward": f"{cfg.run}/iter_{k}/cand_{j}/reward.py"}}})
-            if waiting:  # nothing trains before every candidate of the iteration has its reward
-                write_run_json(run_dir, cfg, designer, records, "waiting", created, waiting=waiting)
-                log(waiting_message(run_dir, waiting))
-                return read_json(run_dir / "run.json")
-            for res in runner.run(jobs):
-                m = res.get("metrics") or {}
-                log(f"  iter {k} cand {res['candidate']}: {res['state']}"
-                    + (f", success {m['success_rate']:.2f}" if m else f" ({res.get('error')})"))
-            results = [read_json(cand_dir(run_dir, k, j) / "result.json") for j in range(n_cand)]
-            chosen, reason = choose(results), selection_reason(results)
-            rec = {"schema": ITERATION_SCHEMA, "iteration": k, "phase": phase, "scenario": scenario_name,
-                   "train_scenario": train_scenario,
-                   "chosen": chosen, "base": None if base is None else {"iteration": base["iteration"],
-                                                                       "candidate": base["chosen"]},
-                   "init_from": init_from, "transfer": transfer, "train_seed": cfg.seed + k, "eval_seed": cfg.seed,
-                   "candidates": [{"candidate": r["candidate"], "state": r["state"], "error": r["error"],
-                                   "metrics": r["metrics"], **success_interval(r["metrics"] or {}),
-                                   "key": [None if isinstance(x, float) and math.isinf(x) else x
-                                           for x in selection_key(r)]} for r in results],
-                   "selection_reason": reason,
-                   "metrics": None, "components": None, "reward_source": None, "reward_sha256": None}
-            if chosen is not None:
-                cdir = cand_dir(run_dir, k, chosen)
-                src = results[chosen]
-                copy_policy(Path(src["train_dir"]), cdir)
-                if (Path(src["train_dir"]) / "train_log.csv").is_file():  # the report's curves, where runs/ is not
-                    shutil.copy2(Path(src["train_dir"]) / "train_log.csv", cdir / "train_log.csv")
-                source = (cdir / "reward.py").read_text(encoding="utf-8")
-                rec.update(metrics=src["metrics"], components=src["components"], reward_source=source,
-                           reward_sha256=hashlib.sha256(source.encode()).hexdigest(),
-                           train_dir=src["train_dir"], env_steps=(src.get("train_status") or {}).get("env_steps"))
-            else:
-                log(f"  iter {k}: every candidate failed; " + (
-                    f"the best version so far stays iter_{base['iteration']}/cand_{base['chosen']}" if base else
-                    "no version yet: the next iteration asks the initial request again"))
-            log(f"  iter {k} selection: {reason}")
-            write_json_atomic(idir / "iteration.json", rec)  # the iteration is complete from here on
-            records.append(rec)
-            write_run_json(run_dir, cfg, designer, records, "running", created)
-            log(format_row(rec))
-    last = records[-1] if records else None
-    if last is not None and last["chosen"] is None:  # the loop's outcome must show in run.json and the exit code
-        errors = "; ".join(f"cand {c['candidate']}: {c['error']}" for c in last["candidates"])
-        write_run_json(run_dir, cfg, designer, records, "failed", created,
-                       error=f"the last iteration (iter_{last['iteration']}) produced no valid candidate: {errors}")
+    return cfg.model_copy(update=absolute)
+
+
+def open_run(cfg: TuneConfig, root: str | Path | None, resume: bool, log) -> TuneRun:
+    """Start the run directory, or find the one to resume. Everything that can fail on input fails here,
+    before any training."""
+    run_dir = rewards_root(root) / cfg.run
+    if resume and not (run_dir / "run.json").exists():
+        raise TuneError(f"--resume: {run_dir}/run.json does not exist; start a new run instead")
+    scenarios = check_inputs(cfg)
+    designer = build_designer(cfg, run_dir)
+    if resume:
+        created = read_json(run_dir / "run.json").get("created", "")
     else:
-        write_run_json(run_dir, cfg, designer, records, "finished", created)
+        if (run_dir / "run.json").exists():
+            raise TuneError(f"{run_dir} already holds a run; resume it with --resume {run_dir} or choose another --run")
+        run_dir.mkdir(parents=True, exist_ok=True)
+        created = time.strftime("%Y-%m-%dT%H:%M:%S")
+    run = TuneRun(with_absolute_paths(cfg), run_dir, designer, created, scenarios, log)
+    if not resume:
+        if run.train_root.exists():  # leftovers of an earlier run of this name must not be reused
+            log(f"moved the earlier training dirs {run.train_root} aside to {move_aside(run.train_root)}")
+        run.write_state([], "running")
+    return run
+
+
+@dataclasses.dataclass
+class IterationPlan:
+    """What iteration k designs its candidates from and how they train (its iteration.json records it)."""
+
+    k: int
+    phase: str
+    scenario_name: str  # as the config names it (a name or a file)
+    scenario: ScenarioConfig  # evaluation, selection and the feedback prompt
+    train_scenario: str
+    base: dict | None  # the record of the version the candidates are designed from (None: the initial request)
+    warm: bool
+    init_from: str | None
+    transfer: dict | None
+    n_cand: int
+    train_kwargs: dict
+    team_reward: float
+
+
+def warm_start(run: TuneRun, k: int, base: dict | None, train_scenario: str) -> tuple[bool, str | None, dict | None]:
+    """(whether to warm-start from the base version, the policy the candidates start from, the transfer
+    across scenarios or None)."""
+    cfg = run.cfg
+    # a version that never succeeds has no skill to pass on, and its action head may sit saturated
+    # past the clip, where PPO hardly moves it (docs/results.md): such a version is not warm-started from
+    base_success = (base["metrics"].get("success_rate") or 0.0) if base else 0.0
+    warm = base is not None and base_success >= cfg.warm_start_min_success
+    if base is not None and not warm:
+        run.log(f"  iter {k}: iter_{base['iteration']}/cand_{base['chosen']} has success "
+                f"{base_success:.2f} < warm_start_min_success {cfg.warm_start_min_success}: "
+                + (f"training from {cfg.start_policy}" if cfg.start_policy else "training from scratch"))
+    init_from = (str(cand_dir(run.run_dir, base["iteration"], base["chosen"]) / "policy.zip") if warm
+                 else cfg.start_policy)
+    # across scenarios `init_from` copies the actor and re-initializes the critic's input layer
+    # (train.warm_start); each training dir's warm_start.json names the layers left fresh
+    base_train = base.get("train_scenario", base["scenario"]) if base else None
+    transfer = ({"from": init_from, "from_scenario": base_train, "to_scenario": train_scenario}
+                if warm and base_train != train_scenario else None)
+    return warm, init_from, transfer
+
+
+def plan_iteration(run: TuneRun, k: int, records: list[dict]) -> IterationPlan:
+    """Iteration k's phase and scenarios, the version it designs from and what its candidates train with."""
+    cfg = run.cfg
+    phase, scenario_name = phase_of(cfg, k, records)
+    if phase == "online" and records and records[-1]["phase"] == "init":
+        last = records[-1]
+        reached = last["chosen"] is not None and k < cfg.init_iterations
+        run.log("  Algorithm 1 done: " + (f"success {last['metrics']['success_rate']:.2f} >= eta {cfg.eta}"
+                                          if reached else f"{cfg.init_iterations} iteration(s) used without "
+                                          f"success >= eta {cfg.eta}") + f"; Algorithm 2 on {cfg.scenario}")
+    train_scenario = cfg.train_scenario if phase == "online" and cfg.train_scenario else scenario_name
+    base = next((r for r in reversed(records) if r["chosen"] is not None), None)
+    warm, init_from, transfer = warm_start(run, k, base, train_scenario)
+    # a warm-started candidate already drives to the goal: it trains on the full scenario at once
+    train_kwargs = {"final_eval_episodes": cfg.eval_episodes, **({"curriculum": "none"} if init_from else {}),
+                    **cfg.train_overrides,
+                    **(cfg.warm_train_overrides if warm else {}), "scenario": train_scenario,
+                    "tier": cfg.tier, "total_steps": cfg.total_steps,
+                    "seed": cfg.seed + k, "init_from": init_from}
+    return IterationPlan(k=k, phase=phase, scenario_name=scenario_name, scenario=run.scenarios[scenario_name],
+                         train_scenario=train_scenario,
+                         base=base, warm=warm, init_from=init_from, transfer=transfer,
+                         n_cand=1 if (k == 0 and cfg.start_reward) else cfg.candidates,
+                         train_kwargs=train_kwargs, team_reward=make_config(**train_kwargs).team_reward)
+
+
+def prepare_staging(designer: Designer, final: Path, staging: Path) -> None:
+    """The staging dir of a candidate that is not complete, keeping what of it can be reused."""
+    if final.exists():  # a cand dir without its marker cannot come from this code; keep it, redo
+        move_aside(final)
+    # an interrupted design step: nothing in it is a version yet; but a manual one holds the
+    # requests and the replies the person saved, and asking again reads them back
+    if staging.exists() and not (staging / "design.json").exists() and designer.name != "manual":
+        shutil.rmtree(staging)
+    staging.mkdir(parents=True, exist_ok=True)
+
+
+def design_step(run: TuneRun, plan: IterationPlan, j: int, staging: Path, records: list[dict]) -> None:
+    """Candidate j's reward into its staging dir: the start reward in iteration 0, else the designer's."""
+    if plan.k == 0 and run.cfg.start_reward:
+        use_start_reward(run.cfg, staging)
+    else:
+        request = design_request(run.cfg, plan.k, j, plan.scenario, plan.base, records)
+        design_candidate(run.cfg, run.designer, request, staging)
+
+
+def candidate_job(run: TuneRun, plan: IterationPlan, j: int) -> dict:
+    """What a worker needs to train, evaluate and store candidate j (plain data: it crosses processes)."""
+    cfg, k = run.cfg, plan.k
+    tdir = run.train_root / f"iter_{k}" / f"cand_{j}"
+    return {"iteration": k, "candidate": j, "phase": plan.phase, "scenario": plan.scenario_name,
+            "staging": str(staging_dir(run.run_dir, k, j)), "final": str(cand_dir(run.run_dir, k, j)),
+            "label": f"ppo:{cfg.run}/iter_{k}/cand_{j}",
+            "train_dir": str(tdir), "train": {**plan.train_kwargs, "reward": str(tdir / "reward.py")},
+            "eval": {"seed": cfg.seed, "episodes": cfg.eval_episodes, "tier": cfg.tier,
+                     "team_reward": plan.team_reward,
+                     "extra": {"run": cfg.run, "iteration": k, "candidate": j, "phase": plan.phase,
+                               "designer": run.designer.name, "model": run.designer.model,
+                               "reward": f"{cfg.run}/iter_{k}/cand_{j}/reward.py"}}}
+
+
+def design_candidates(run: TuneRun, plan: IterationPlan, records: list[dict]) -> tuple[list[dict], list[dict]]:
+    """Design every candidate of the iteration that is not complete (a design step finished before, with its
+    design.json, is reused); -> (their jobs, the manual designer's requests that have no reply yet)."""
+    from fcca_mj.designers import AwaitingReply
+
+    jobs, waiting = [], []
+    for j in range(plan.n_cand):
+        final, staging = cand_dir(run.run_dir, plan.k, j), staging_dir(run.run_dir, plan.k, j)
+        if is_complete(final):
+            continue
+        prepare_staging(run.designer, final, staging)
+        if not (staging / "design.json").exists():
+            try:
+                design_step(run, plan, j, staging, records)
+            except AwaitingReply as err:  # the other candidates' requests are written out too
+                waiting.append({"iteration": plan.k, "candidate": j, "prompt": str(err.prompt),
+                                "response": str(err.response)})
+                continue
+            except DesignerOutage as err:
+                raise DesignerOutage(f"iter {plan.k} cand {j}: {err}") from None
+        jobs.append(candidate_job(run, plan, j))
+    return jobs, waiting
+
+
+def train_and_evaluate(run: TuneRun, runner: CandidateRunner, plan: IterationPlan, jobs: list[dict]) -> list[dict]:
+    """Run the designed candidates; -> the result of every candidate of the iteration, earlier ones included."""
+    for res in runner.run(jobs):
+        m = res.get("metrics") or {}
+        run.log(f"  iter {plan.k} cand {res['candidate']}: {res['state']}"
+                + (f", success {m['success_rate']:.2f}" if m else f" ({res.get('error')})"))
+    return [read_json(cand_dir(run.run_dir, plan.k, j) / "result.json") for j in range(plan.n_cand)]
+
+
+def iteration_record(cfg: TuneConfig, plan: IterationPlan, results: list[dict], chosen: int | None,
+                     reason: str) -> dict:
+    """iteration.json, as far as it does not depend on the chosen version's files."""
+    base = plan.base
+    return {"schema": ITERATION_SCHEMA, "iteration": plan.k, "phase": plan.phase, "scenario": plan.scenario_name,
+            "train_scenario": plan.train_scenario,
+            "chosen": chosen, "base": None if base is None else {"iteration": base["iteration"],
+                                                                "candidate": base["chosen"]},
+            "init_from": plan.init_from, "transfer": plan.transfer, "train_seed": cfg.seed + plan.k,
+            "eval_seed": cfg.seed,
+            "candidates": [{"candidate": r["candidate"], "state": r["state"], "error": r["error"],
+                            "metrics": r["metrics"], **success_interval(r["metrics"] or {}),
+                            "key": [None if isinstance(x, float) and math.isinf(x) else x
+                                    for x in selection_key(r)]} for r in results],
+            "selection_reason": reason,
+            "metrics": None, "components": None, "reward_source": None, "reward_sha256": None}
+
+
+def keep_chosen_version(cdir: Path, result: dict) -> dict:
+    """Copy the chosen candidate's policy (and training log) beside its reward; -> its fields of iteration.json."""
+    train_dir = Path(result["train_dir"])
+    copy_policy(train_dir, cdir)
+    if (train_dir / "train_log.csv").is_file():  # the report's curves, where runs/ is not
+        shutil.copy2(train_dir / "train_log.csv", cdir / "train_log.csv")
+    source = (cdir / "reward.py").read_text(encoding="utf-8")
+    return dict(metrics=result["metrics"], components=result["components"], reward_source=source,
+                reward_sha256=hashlib.sha256(source.encode()).hexdigest(), train_dir=result["train_dir"],
+                env_steps=(result.get("train_status") or {}).get("env_steps"))
+
+
+def record_iteration(run: TuneRun, plan: IterationPlan, results: list[dict]) -> dict:
+    """Select the best candidate, keep its policy and write iteration.json: the iteration is complete from then on."""
+    chosen, reason = choose(results), selection_reason(results)
+    rec = iteration_record(run.cfg, plan, results, chosen, reason)
+    base = plan.base
+    if chosen is not None:
+        rec.update(keep_chosen_version(cand_dir(run.run_dir, plan.k, chosen), results[chosen]))
+    else:
+        run.log(f"  iter {plan.k}: every candidate failed; " + (
+            f"the best version so far stays iter_{base['iteration']}/cand_{base['chosen']}" if base else
+            "no version yet: the next iteration asks the initial request again"))
+    run.log(f"  iter {plan.k} selection: {reason}")
+    write_json_atomic(iter_dir(run.run_dir, plan.k) / "iteration.json", rec)
+    return rec
+
+
+def finish_run(run: TuneRun, records: list[dict]) -> dict:
+    """The final run.json: "failed" when the last iteration chose nothing (it shows in the exit code)."""
+    last = records[-1] if records else None
+    if last is not None and last["chosen"] is None:
+        errors = "; ".join(f"cand {c['candidate']}: {c['error']}" for c in last["candidates"])
+        run.write_state(records, "failed",
+                        error=f"the last iteration (iter_{last['iteration']}) produced no valid candidate: {errors}")
+    else:
+        run.write_state(records, "finished")
     best = best_record(records)
     if best is not None:
-        log(f"best version: iter_{best['iteration']}/cand_{best['chosen']} "
-            f"(success {best['metrics']['success_rate']:.2f} on {best['scenario']})")
-    return read_json(run_dir / "run.json")
+        run.log(f"best version: iter_{best['iteration']}/cand_{best['chosen']} "
+                f"(success {best['metrics']['success_rate']:.2f} on {best['scenario']})")
+    return run.stored()
+
+
+def outage_message(run_dir: Path, err: DesignerOutage) -> str:
+    """One message: which design step got no reply, and how to go on."""
+    return (f"{err}; nothing was consumed: continue with `fcca-mj tune --resume {run_dir}` once the API answers "
+            "(--timeout raises the client timeout)")
 
 
 def waiting_message(run_dir: Path, waiting: list[dict]) -> str:
@@ -805,6 +910,47 @@ def waiting_message(run_dir: Path, waiting: list[dict]) -> str:
     return (f"waiting for {len(waiting)} repl{'y' if len(waiting) == 1 else 'ies'}: paste each prompt.md into your "
             f"chat LLM (a new chat for each candidate) and save its reply verbatim as the response.md beside it:\n"
             f"{pairs}\nthen continue with: fcca-mj tune --resume {run_dir}")
+
+
+def tune(cfg: TuneConfig, root: str | Path | None = None, resume: bool = False, log=print) -> dict:
+    """Run (or resume) a tuning run; returns the final run.json. Raises TuneError for bad input."""
+    from fcca_mj.designers import ReplayExhausted
+
+    run = open_run(cfg, root, resume, log)
+    log(f"tuning run {run.run_dir} ({run.designer.name}, model {run.designer.model}): {run.cfg.iterations} "
+        f"iterations x {run.cfg.candidates} candidates x {run.cfg.total_steps} steps; selection: "
+        + " > ".join(n for n, _ in SELECTION_ORDER))
+    log(HEADER)
+    records: list[dict] = []
+    with RunLock(run.run_dir, TuneError), CandidateRunner(run.cfg) as runner:
+        if resume:  # e.g. no longer "waiting" once the replies are there
+            run.write_state(load_run(run.run_dir)[1], "running")
+        for k in range(run.cfg.iterations):
+            done = completed_iteration(run.run_dir, k)
+            if done is not None:
+                records.append(done)
+                log(format_row(done) + "  (done before)")
+                continue
+            plan = plan_iteration(run, k, records)
+            try:
+                jobs, waiting = design_candidates(run, plan, records)
+            except ReplayExhausted as err:
+                run.write_state(records, "failed", error=str(err))
+                raise TuneError(str(err)) from None
+            except DesignerOutage as err:
+                error = outage_message(run.run_dir, err)
+                run.write_state(records, "failed", error=error)
+                log(f"  {error}")
+                return run.stored()
+            if waiting:  # nothing trains before every candidate of the iteration has its reward
+                run.write_state(records, "waiting", waiting=waiting)
+                log(waiting_message(run.run_dir, waiting))
+                return run.stored()
+            results = train_and_evaluate(run, runner, plan, jobs)
+            records.append(record_iteration(run, plan, results))
+            run.write_state(records, "running")
+            log(format_row(records[-1]))
+    return finish_run(run, records)
 
 
 def load_run(run_dir: str | Path) -> tuple[dict, list[dict]]:
