@@ -51,7 +51,6 @@ import sys
 import threading
 import time
 import types
-from pathlib import Path
 from typing import Any
 
 import numpy as np
