@@ -21,9 +21,9 @@ import mujoco
 import numpy as np
 
 from fcca_mj.baselines.scripted import ScriptedController
-from fcca_mj.reward_api import load_reward
-from fcca_mj.scenario import load_scenario
-from fcca_mj.task import FCCATask
+from fcca_mj.design.reward_api import load_reward
+from fcca_mj.task.fcca_task import FCCATask
+from fcca_mj.task.scenario import load_scenario
 
 
 def record_states(task: FCCATask, decisions: int, actor) -> list[np.ndarray]:

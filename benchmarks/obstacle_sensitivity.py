@@ -17,9 +17,9 @@ import argparse
 import numpy as np
 import torch
 
-from fcca_mj.env import FCCAVecEnv
-from fcca_mj.observe import NEAR_SCALE, OBSTACLE_FEATURES
-from fcca_mj.train import load_policy
+from fcca_mj.rl.train import load_policy
+from fcca_mj.task.env import FCCAVecEnv
+from fcca_mj.task.observe import NEAR_SCALE, OBSTACLE_FEATURES
 
 BINS = ((0.0, 0.3), (0.3, 0.7), (0.7, 1.5), (1.5, np.inf))
 

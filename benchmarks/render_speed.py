@@ -3,7 +3,7 @@
     python benchmarks/render_speed.py [--frames 20] [--width 640 --height 480] [--json out.json]
 
 Per tier (planar, wheeled) and camera (top, perspective), at the given size, on the backend
-`fcca_mj.render.gl_backend()` picks (EGL here: Mesa llvmpipe on the CPU). The state advances one
+`fcca_mj.deploy.render.gl_backend()` picks (EGL here: Mesa llvmpipe on the CPU). The state advances one
 decision between frames, as in a real episode; the median frame time is reported (the
 machine is shared), with the mean and the H.264 encode rate of the same frames, for the
 `full` (4x MSAA + floor reflection) and `fast` (neither) render qualities. Prints JSON.
@@ -23,9 +23,9 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 import numpy as np  # noqa: E402
 
-from fcca_mj.render import SceneRenderer, gl_backend, gl_renderer, video_writer  # noqa: E402
-from fcca_mj.scenario import load_scenario  # noqa: E402
-from fcca_mj.task import FCCATask  # noqa: E402
+from fcca_mj.deploy.render import SceneRenderer, gl_backend, gl_renderer, video_writer  # noqa: E402
+from fcca_mj.task.fcca_task import FCCATask  # noqa: E402
+from fcca_mj.task.scenario import load_scenario  # noqa: E402
 
 
 def bench(tier: str, camera: str, width: int, height: int, frames: int, quality: str) -> dict:

@@ -19,11 +19,11 @@ import json
 import numpy as np
 
 from fcca_mj.baselines import make_controller
-from fcca_mj.evaluate import controller_actor, policy_actor
-from fcca_mj.reward_api import load_reward
-from fcca_mj.scenario import load_scenario
-from fcca_mj.task import FCCATask
-from fcca_mj.train import load_policy
+from fcca_mj.design.reward_api import load_reward
+from fcca_mj.rl.evaluate import controller_actor, policy_actor
+from fcca_mj.rl.train import load_policy
+from fcca_mj.task.fcca_task import FCCATask
+from fcca_mj.task.scenario import load_scenario
 
 CONTROLLERS = ("orca-f", "apf", "scripted")
 

@@ -9,7 +9,7 @@
 Trains each reward in --rewards at the same budget (unless a finished run is given with --policy
 NAME=RUN_DIR), then evaluates every policy and the classic controllers on `complex` / `planar` with
 3 seeds x 300 episodes (the same episodes for all), and writes one eval JSON per method plus
-`table.md`, `table.json` and `table.png` (fcca_mj.compare). Targets (issue #3): a trained policy with
+`table.md`, `table.json` and `table.png` (fcca_mj.rl.compare). Targets (issue #3): a trained policy with
 >= 95 % success, lower average time and lower formation error than ORCA-F, within 2 M env steps.
 """
 
@@ -21,10 +21,10 @@ from pathlib import Path
 from fcca_mj import REWARDS
 from fcca_mj.baselines import make_controller
 from fcca_mj.cli import _parse_sets
-from fcca_mj.compare import compare
-from fcca_mj.evaluate import controller_actor, evaluate, format_table, policy_actor
-from fcca_mj.scenario import load_scenario
-from fcca_mj.train import load_policy, make_config, train
+from fcca_mj.rl.compare import compare
+from fcca_mj.rl.evaluate import controller_actor, evaluate, format_table, policy_actor
+from fcca_mj.rl.train import load_policy, make_config, train
+from fcca_mj.task.scenario import load_scenario
 
 
 def settings_for(reward: str, items: list[str]) -> dict:

@@ -27,10 +27,10 @@ import torch
 from stable_baselines3.common.vec_env import VecNormalize
 
 from fcca_mj.cli import _parse_sets
-from fcca_mj.env import FCCAVecEnv
-from fcca_mj.reward_api import load_reward
-from fcca_mj.scenario import load_scenario
-from fcca_mj.train import build_model, make_config
+from fcca_mj.design.reward_api import load_reward
+from fcca_mj.rl.train import build_model, make_config
+from fcca_mj.task.env import FCCAVecEnv
+from fcca_mj.task.scenario import load_scenario
 
 
 TARGETS = {"ceiling_ratio": 0.7, "env_steps_per_s": 2000.0}  # at the default settings, on a quiet machine

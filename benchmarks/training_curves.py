@@ -18,7 +18,7 @@ from pathlib import Path
 import matplotlib
 import numpy as np
 
-from fcca_mj.metric_schema import METRICS
+from fcca_mj.task.metric_schema import METRICS
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402

@@ -30,14 +30,14 @@ from pathlib import Path
 
 from fcca_mj import REWARDS
 from fcca_mj.cli import _parse_sets
-from fcca_mj.evaluate import evaluate, policy_actor, write_json_atomic
-from fcca_mj.metric_schema import TABLE_I, metrics_of
-from fcca_mj.metrics import git_revision
-from fcca_mj.reward_api import load_reward
-from fcca_mj.scenario import load_scenario
-from fcca_mj.train import load_policy, make_config, train
-from fcca_mj.tune import TuneConfig, load_run, make_tune_config, resume_config, tune
-from fcca_mj.tune_store import read_json
+from fcca_mj.design.reward_api import load_reward
+from fcca_mj.design.tune import TuneConfig, load_run, make_tune_config, resume_config, tune
+from fcca_mj.design.tune_store import read_json
+from fcca_mj.rl.evaluate import evaluate, policy_actor, write_json_atomic
+from fcca_mj.rl.train import load_policy, make_config, train
+from fcca_mj.task.metric_schema import TABLE_I, metrics_of
+from fcca_mj.task.metrics import git_revision
+from fcca_mj.task.scenario import load_scenario
 
 SCHEMA = "fcca-mj/bench/tune-quality/v1"
 TINY_TRAIN = {"n_envs": 4, "n_steps": 32, "batch_size": 64, "n_epochs": 2, "eval_every": 128, "eval_episodes": 2,

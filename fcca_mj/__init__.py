@@ -36,11 +36,11 @@ def shipped(path: str | Path) -> Path:
 
 
 # registered here, by its import string, so that `import fcca_mj` is enough for gymnasium.make and
-# MuJoCo/torch load only when the env is made; the robot runner (fcca_mj.deploy) runs where only numpy
+# MuJoCo/torch load only when the env is made; the robot runner (fcca_mj.deploy.runner) runs where only numpy
 # and onnxruntime are installed, so the package imports without gymnasium too
 try:
     import gymnasium
 except ImportError:
     pass
 else:
-    gymnasium.register(id="fcca_mj/FCCA-v0", entry_point="fcca_mj.env:FCCAEnv", max_episode_steps=None)
+    gymnasium.register(id="fcca_mj/FCCA-v0", entry_point="fcca_mj.task.env:FCCAEnv", max_episode_steps=None)

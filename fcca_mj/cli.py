@@ -17,7 +17,7 @@ class CLIError(Exception):
 
 
 def _scenario(name: str):
-    from fcca_mj.scenario import load_scenario
+    from fcca_mj.task.scenario import load_scenario
 
     return load_scenario(name)
 
@@ -66,7 +66,7 @@ def _policy_label(path: str) -> str:
 
 def cmd_rollout(args) -> int:
     from fcca_mj.baselines import make_controller
-    from fcca_mj.evaluate import controller_actor, evaluate, format_table
+    from fcca_mj.rl.evaluate import controller_actor, evaluate, format_table
 
     _positive("episodes", args.episodes)
     _positive("n-envs", args.n_envs)
@@ -81,7 +81,7 @@ def cmd_rollout(args) -> int:
 
 def cmd_eval(args) -> int:
     from fcca_mj.baselines import make_controller
-    from fcca_mj.evaluate import controller_actor, evaluate, format_table, policy_actor
+    from fcca_mj.rl.evaluate import controller_actor, evaluate, format_table, policy_actor
 
     _positive("episodes", args.episodes)
     _positive("n-envs", args.n_envs)
@@ -89,7 +89,7 @@ def cmd_eval(args) -> int:
     if (args.policy is None) == (args.controller is None):
         raise CLIError("give exactly one of --policy PATH or --controller NAME")
     if args.policy is not None:
-        from fcca_mj.train import load_policy
+        from fcca_mj.rl.train import load_policy
 
         actor, name = policy_actor(load_policy(args.policy)), f"ppo:{_policy_label(args.policy)}"
     else:
@@ -136,7 +136,7 @@ def _config_kwargs(args, fields: tuple[str, ...]) -> dict:
 
 
 def cmd_train(args) -> int:
-    from fcca_mj.train import train
+    from fcca_mj.rl.train import train
 
     if args.total_steps is not None:
         _positive("total-steps", args.total_steps)
@@ -158,7 +158,7 @@ def cmd_train(args) -> int:
 
 # -- imitate ------------------------------------------------------------------------------------------
 def cmd_imitate(args) -> int:
-    from fcca_mj.imitate import imitate
+    from fcca_mj.rl.imitate import imitate
 
     for name in ("rounds", "steps-per-round", "epochs"):
         _positive(name, getattr(args, name.replace("-", "_")))
@@ -177,7 +177,7 @@ def cmd_imitate(args) -> int:
 
 # -- compare ------------------------------------------------------------------------------------------
 def cmd_compare(args) -> int:
-    from fcca_mj.compare import compare, table_markdown, load_reports
+    from fcca_mj.rl.compare import compare, table_markdown, load_reports
 
     try:
         compare(args.reports, args.out)
@@ -214,8 +214,8 @@ EXIT_WAITING = 3  # `tune --designer manual`: a request is written out and waits
 
 
 def cmd_tune(args) -> int:
-    from fcca_mj.designers import DesignerError
-    from fcca_mj.tune import TuneError, make_tune_config, resume_config, tune
+    from fcca_mj.design.designers import DesignerError
+    from fcca_mj.design.tune import TuneError, make_tune_config, resume_config, tune
 
     options = {name: getattr(args, name) for name in TUNE_FIELDS}
     # None where the flag is not given
@@ -247,8 +247,8 @@ def cmd_tune(args) -> int:
 
 
 def cmd_report(args) -> int:
-    from fcca_mj.report import write_report
-    from fcca_mj.tune import TuneError
+    from fcca_mj.design.report import write_report
+    from fcca_mj.design.tune import TuneError
 
     try:
         paths = write_report(args.run_dir, baseline=args.baseline, out=args.out)
@@ -263,9 +263,9 @@ def cmd_report(args) -> int:
 def _pick_actor(args, cfg, pert=None):
     """(actor, name) from --policy (.zip, run directory or .onnx) or --controller."""
     from fcca_mj.baselines import make_controller
-    from fcca_mj.deploy import ObsParams
-    from fcca_mj.evaluate import controller_actor
-    from fcca_mj.sim2sim import MeasuredActor, load_actor
+    from fcca_mj.deploy.runner import ObsParams
+    from fcca_mj.deploy.sim2sim import MeasuredActor, load_actor
+    from fcca_mj.rl.evaluate import controller_actor
 
     if (args.policy is None) == (args.controller is None):
         raise CLIError("give exactly one of --policy PATH or --controller NAME")
@@ -280,9 +280,9 @@ def _pick_actor(args, cfg, pert=None):
 
 
 def cmd_render(args) -> int:
-    from fcca_mj.render import RenderError, render_episode
-    from fcca_mj.scenario import episode_seed
-    from fcca_mj.sim2sim import Perturbation, Sim2SimError, apply_physics, scenario_for
+    from fcca_mj.deploy.render import RenderError, render_episode
+    from fcca_mj.deploy.sim2sim import Perturbation, Sim2SimError, apply_physics, scenario_for
+    from fcca_mj.task.scenario import episode_seed
 
     _episode_index(args.episode)
     if args.trajectory is not None:
@@ -314,7 +314,8 @@ def cmd_render(args) -> int:
 
 
 def cmd_sim2sim(args) -> int:
-    from fcca_mj.sim2sim import Perturbation, Sim2SimError, Thresholds, format_report, policy_scenario, run_sim2sim
+    from fcca_mj.deploy.sim2sim import (Perturbation, Sim2SimError, Thresholds, format_report, policy_scenario,
+                                        run_sim2sim)
 
     _positive("episodes", args.episodes)
     _positive("n-envs", args.n_envs)
@@ -335,8 +336,8 @@ def cmd_sim2sim(args) -> int:
 
 
 def cmd_export(args) -> int:
-    from fcca_mj.evaluate import write_json_atomic
-    from fcca_mj.export import ExportError, export_onnx, format_export
+    from fcca_mj.deploy.export import ExportError, export_onnx, format_export
+    from fcca_mj.rl.evaluate import write_json_atomic
 
     try:
         report = export_onnx(args.policy, args.out, scenario=args.scenario, opset=args.opset)
@@ -351,7 +352,7 @@ def cmd_export(args) -> int:
 
 
 def cmd_deploy(args) -> int:
-    from fcca_mj.deploy import run_cli
+    from fcca_mj.deploy.runner import run_cli
 
     return run_cli(args)
 
@@ -388,7 +389,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="a training setting by its field name, the same as its option below: --set n_epochs=5 "
                         "is --n-epochs 5 (VALUE is read as JSON where it parses); repeatable")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
-    add_model_options(p.add_argument_group("training settings (fcca_mj.train.TrainConfig)"), TrainConfig,
+    add_model_options(p.add_argument_group("training settings (fcca_mj.rl.train.TrainConfig)"), TrainConfig,
                       TRAIN_FIELDS)
     p.set_defaults(func=cmd_train)
 
@@ -496,7 +497,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_export)
 
     p = sub.add_parser("deploy", help="run an exported actor on robots: JSON-line positions in, velocity commands out")
-    from fcca_mj.deploy import add_arguments
+    from fcca_mj.deploy.runner import add_arguments
 
     add_arguments(p)
     p.set_defaults(func=cmd_deploy)
@@ -506,7 +507,7 @@ def build_parser() -> argparse.ArgumentParser:
 # exceptions that mean bad input, by module; looked up only in modules already imported (one that was
 # never imported raised nothing), so that `--help` and light commands do not import them (TrainError lives
 # in fcca_mj.config, which the parser imports anyway)
-USER_ERRORS = {"fcca_mj.scenario": "ScenarioError", "fcca_mj.reward_api": "RewardRejected"}
+USER_ERRORS = {"fcca_mj.task.scenario": "ScenarioError", "fcca_mj.design.reward_api": "RewardRejected"}
 
 
 def _user_errors() -> tuple[type[BaseException], ...]:

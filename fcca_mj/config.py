@@ -1,10 +1,10 @@
 """The settings of a training run (`TrainConfig`) and of a tuning run (`TuneConfig`), validated by pydantic.
 
-They live apart from `fcca_mj.train` and `fcca_mj.tune` because those import torch, SB3 and MuJoCo, and
-the command line builds `fcca-mj train` and `fcca-mj tune` options (names, choices, help and defaults)
-from these fields while `fcca-mj --help` imports none of that. Each field's description is its option's
-help text; a field whose default is None says in its description what None means. Both modules
-re-export their config, so `from fcca_mj.train import TrainConfig` keeps working.
+They live apart from `fcca_mj.rl.train` and `fcca_mj.design.tune` because those import torch, SB3 and
+MuJoCo, and the command line builds `fcca-mj train` and `fcca-mj tune` options (names, choices, help and
+defaults) from these fields while `fcca-mj --help` imports none of that. Each field's description is its
+option's help text; a field whose default is None says in its description what None means. Both modules
+re-export their config, so `from fcca_mj.rl.train import TrainConfig` works too.
 """
 
 from __future__ import annotations

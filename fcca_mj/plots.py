@@ -1,6 +1,6 @@
 """Matplotlib figures: scenario layouts and episode trajectories (headless, Agg backend).
 
-Colours are shared with the videos (`fcca_mj.render`): one colour per robot (its start, path and
+Colours are shared with the videos (`fcca_mj.deploy.render`): one colour per robot (its start, path and
 goal), moving obstacles red, static ones grey, the goal triangle dotted black.
 """
 
@@ -16,7 +16,7 @@ import numpy as np  # noqa: E402
 from matplotlib.lines import Line2D  # noqa: E402
 from matplotlib.patches import Patch  # noqa: E402
 
-from fcca_mj.scenario import Episode, ScenarioConfig  # noqa: E402
+from fcca_mj.task.scenario import Episode, ScenarioConfig  # noqa: E402
 
 ROBOT_COLORS = ("tab:blue", "tab:green", "tab:purple", "tab:cyan", "tab:olive")
 MOVING, STATIC = "tab:red", "dimgray"

@@ -18,7 +18,7 @@ from pathlib import Path
 
 from stable_baselines3.common.callbacks import BaseCallback
 
-from fcca_mj.evaluate import write_json_atomic
+from fcca_mj.rl.evaluate import write_json_atomic
 
 # what `train` writes into a run directory: `--overwrite` removes these and nothing else
 RUN_FILES = ("config.json", "status.json", "policy.zip", "vecnormalize.pkl", "train_log.csv", "eval.json",

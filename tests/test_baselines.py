@@ -9,11 +9,11 @@ import pytest
 from fcca_mj.baselines import make_controller
 from fcca_mj.baselines.apf import APFController
 from fcca_mj.baselines.orca import OrcaFController
-from fcca_mj.evaluate import controller_actor, run_episodes
-from fcca_mj.metrics import aggregate
-from fcca_mj.observe import sample_reward_obs
-from fcca_mj.scenario import load_scenario
-from fcca_mj.task import FCCATask
+from fcca_mj.rl.evaluate import controller_actor, run_episodes
+from fcca_mj.task.fcca_task import FCCATask
+from fcca_mj.task.metrics import aggregate
+from fcca_mj.task.observe import sample_reward_obs
+from fcca_mj.task.scenario import load_scenario
 
 CONTROLLERS = {"orca-f": lambda: OrcaFController(safety_margin=0.1), "apf": APFController}
 

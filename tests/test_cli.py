@@ -13,7 +13,7 @@ import pytest
 from fcca_mj import REWARDS
 from fcca_mj.cli import build_parser, main
 from fcca_mj.config import TrainConfig, TuneConfig
-from fcca_mj.scenario import ScenarioConfig, ScenarioError, episode_seed, load_scenario
+from fcca_mj.task.scenario import ScenarioConfig, ScenarioError, episode_seed, load_scenario
 
 ROOT = Path(__file__).resolve().parent.parent
 # gymnasium is not in the list: `import fcca_mj` registers fcca_mj/FCCA-v0 with it (about 0.5 s of import),
@@ -163,7 +163,7 @@ def test_help_shows_every_config_option_with_its_default_once(capsys, command):
 
 def test_train_options_and_set_reach_the_config(tmp_path, monkeypatch):
     seen = []
-    monkeypatch.setattr("fcca_mj.train.train", lambda cfg, out, **kw: seen.append(cfg) or {"state": "finished"})
+    monkeypatch.setattr("fcca_mj.rl.train.train", lambda cfg, out, **kw: seen.append(cfg) or {"state": "finished"})
     argv = ["train", "--reward", str(REWARDS / "goal_only"), "--scenario", "open", "--total-steps", "4096",
             "--seed", "3", "--n-epochs", "3", "--learning-rate", "1e-4", "--target-kl", "0.02", "--no-end-on-collision",
             "--bounded-mean", "--critic-input", "global", "--set", "hidden=64", "--set", "curriculum=none",
@@ -177,7 +177,7 @@ def test_train_options_and_set_reach_the_config(tmp_path, monkeypatch):
 
 def test_tune_options_reach_the_config(tmp_path, monkeypatch):
     seen = []
-    monkeypatch.setattr("fcca_mj.tune.tune", lambda cfg, **kw: seen.append(cfg) or {"state": "finished"})
+    monkeypatch.setattr("fcca_mj.design.tune.tune", lambda cfg, **kw: seen.append(cfg) or {"state": "finished"})
     argv = ["tune", "--run", "demo", "--designer", "manual", "--model", "my chat", "--candidates", "2", "--eta", "0.5",
             "--train-scenario", "dense", "--workers", "2", "--warm-start-min-success", "0", "--train", "n_envs=4",
             "--warm-train", "learning_rate=1e-4", "--root", str(tmp_path)]

@@ -3,8 +3,8 @@ import subprocess
 import sys
 
 from fcca_mj.baselines import make_controller
-from fcca_mj.evaluate import controller_actor, evaluate
-from fcca_mj.scenario import load_scenario
+from fcca_mj.rl.evaluate import controller_actor, evaluate
+from fcca_mj.task.scenario import load_scenario
 
 
 def test_compare_writes_table_json_and_chart(tmp_path):
@@ -32,8 +32,8 @@ def test_chart_labels_every_bar_and_tells_zero_from_missing():
     """A 0 % bar and a missing time look alike as bars: their labels say "0.0 %" and "n/a"."""
     import matplotlib.pyplot as plt
 
-    from fcca_mj.compare import bar_figure
-    from fcca_mj.metric_schema import TABLE_II_CHART
+    from fcca_mj.rl.compare import bar_figure
+    from fcca_mj.task.metric_schema import TABLE_II_CHART
 
     def report(name, **m):
         metrics = {"success_rate": 0.0, "collision_rate": 0.0, "avg_time_s": None, "formation_error_sum": 3.0,

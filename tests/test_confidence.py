@@ -4,7 +4,7 @@ import math
 
 import pytest
 
-from fcca_mj.confidence import wilson_interval
+from fcca_mj.design.confidence import wilson_interval
 
 
 @pytest.mark.parametrize("successes,n,lower,upper", [
@@ -36,7 +36,7 @@ def test_shape():
 
 
 def test_paired_difference_interval():
-    from fcca_mj.confidence import paired_difference_interval as paired
+    from fcca_mj.design.confidence import paired_difference_interval as paired
 
     # no discordant pair: the interval is what n episodes cannot exclude, +- (1 - Wilson lower bound of n/n)
     for n in (10, 50, 100):

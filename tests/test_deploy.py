@@ -10,9 +10,9 @@ import pytest
 
 from fcca_mj import REWARDS
 from fcca_mj.cli import main
-from fcca_mj.deploy import DeployInputError, FormationRunner, parse_measurement
-from fcca_mj.formation import assign_goals
-from fcca_mj.scenario import load_scenario
+from fcca_mj.deploy.runner import DeployInputError, FormationRunner, parse_measurement
+from fcca_mj.task.formation import assign_goals
+from fcca_mj.task.scenario import load_scenario
 
 SHIPPED = REWARDS / "progress_safe" / "policy.zip"
 STARTS = np.array([[-5.0, -5.0], [-5.0, -4.0], [-5.0, -3.0]])  # the scenarios' start line
@@ -21,7 +21,7 @@ ANCHOR = np.array([4.0, 6.0])
 
 @pytest.fixture(scope="module")
 def shipped_onnx(tmp_path_factory):
-    from fcca_mj.export import export_onnx
+    from fcca_mj.deploy.export import export_onnx
 
     out = tmp_path_factory.mktemp("deploy") / "actor.onnx"
     export_onnx(SHIPPED, out, n_random=8, n_rollout=0, latency_runs=3)
@@ -48,7 +48,7 @@ def test_cli_drives_a_kinematic_team_to_its_goals(shipped_onnx):
     The goals are given in the exported offset order (robot 0 -> the top vertex, paths crossing): the
     runner reassigns them as training did.
     """
-    cmd = [sys.executable, "-m", "fcca_mj.deploy", "--actor", str(shipped_onnx), "--anchor", *map(str, ANCHOR),
+    cmd = [sys.executable, "-m", "fcca_mj.deploy.runner", "--actor", str(shipped_onnx), "--anchor", *map(str, ANCHOR),
            "--speed-limit", "1.0"]
     proc = subprocess.Popen(cmd, cwd=Path(__file__).resolve().parents[1], stdin=subprocess.PIPE,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, bufsize=1)

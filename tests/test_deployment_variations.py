@@ -3,10 +3,10 @@
 import numpy as np
 import pytest
 
-from fcca_mj.deploy import ObsParams, build_inputs
-from fcca_mj.scenario import ScenarioError, episode_seed, load_scenario, make_scenario
+from fcca_mj.deploy.runner import ObsParams, build_inputs
 from fcca_mj.sim import make_sim
-from fcca_mj.task import FCCATask
+from fcca_mj.task.fcca_task import FCCATask
+from fcca_mj.task.scenario import ScenarioError, episode_seed, load_scenario, make_scenario
 
 
 def _variant(name: str, **changes):

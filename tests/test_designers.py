@@ -5,8 +5,8 @@ from __future__ import annotations
 import pytest
 
 from fake_llm_server import FakeLLMServer, refusal, reply, slow, status
-from fcca_mj import prompts
-from fcca_mj.designers import (
+from fcca_mj.design import prompts
+from fcca_mj.design.designers import (
     DesignerError,
     DesignRequest,
     ReplayExhausted,
@@ -14,11 +14,11 @@ from fcca_mj.designers import (
     make_designer,
     write_attempts,
 )
-from fcca_mj.designers.anthropic_designer import AnthropicDesigner
-from fcca_mj.designers.codeblock import CodeBlockError, check_python, extract_python, fenced_blocks
-from fcca_mj.designers.openai_designer import OpenAIDesigner
-from fcca_mj.designers.replay import ReplayDesigner
-from fcca_mj.designers.scripted import ScriptedDesigner, read_weights
+from fcca_mj.design.designers.anthropic_designer import AnthropicDesigner
+from fcca_mj.design.designers.codeblock import CodeBlockError, check_python, extract_python, fenced_blocks
+from fcca_mj.design.designers.openai_designer import OpenAIDesigner
+from fcca_mj.design.designers.replay import ReplayDesigner
+from fcca_mj.design.designers.scripted import ScriptedDesigner, read_weights
 
 GOOD = """\
 def compute_reward(obs):

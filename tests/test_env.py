@@ -6,9 +6,9 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 from pettingzoo.test import parallel_api_test
 
-from fcca_mj.env import FCCAEnv, FCCAParallelEnv, FCCAVecEnv
-from fcca_mj.scenario import load_scenario
-from fcca_mj.task import FCCATask
+from fcca_mj.task.env import FCCAEnv, FCCAParallelEnv, FCCAVecEnv
+from fcca_mj.task.fcca_task import FCCATask
+from fcca_mj.task.scenario import load_scenario
 
 
 def test_gymnasium_check_env():
@@ -123,7 +123,7 @@ def test_reward_cannot_write_into_observations():
         obs.agent.goal_distance[:] = 0.0
         return np.zeros(3), {}
 
-    from fcca_mj.task import RewardFailure
+    from fcca_mj.task.fcca_task import RewardFailure
 
     task = FCCATask(load_scenario("open"), n_envs=1, reward_fn=writer)
     task.reset(seeds=[0])
@@ -153,7 +153,7 @@ def test_hazard_and_collision_judged_on_scenario_radii():
 
 
 def test_per_agent_rewards_match_the_per_env_path():
-    from fcca_mj.reward_api import load_reward
+    from fcca_mj.design.reward_api import load_reward
 
     fn = load_reward("rewards/human")
     assert fn.per_agent
@@ -172,7 +172,7 @@ def test_per_agent_rewards_match_the_per_env_path():
 
 def test_obstacles_can_avoid_each_other_with_orca():
     """Two obstacles driven head-on: plain patrol collides, obstacle_orca keeps them apart."""
-    from fcca_mj.scenario import Episode
+    from fcca_mj.task.scenario import Episode
 
     def min_gap(orca: bool) -> float:
         cfg = load_scenario("simple", n_obstacles=2, obstacle_orca=orca)
@@ -204,7 +204,7 @@ def test_leaving_the_arena_is_a_collision():
 
 
 def test_discrete_actions_move_at_the_grid_speed_and_stop_inside_the_goal_tolerance():
-    from fcca_mj.actions import HEADINGS, SPEEDS, grid_velocity
+    from fcca_mj.task.actions import HEADINGS, SPEEDS, grid_velocity
 
     v = grid_velocity(np.array([[0, SPEEDS - 1], [HEADINGS // 2, 0], [3, 2]]))  # 0, 180 and 60 degrees
     np.testing.assert_allclose(v, [[1.0, 0.0], [-0.2, 0.0], [0.3, 0.6 * np.sqrt(3) / 2]], atol=1e-12)
@@ -228,7 +228,7 @@ def test_discrete_actions_move_at_the_grid_speed_and_stop_inside_the_goal_tolera
 
 
 def test_reach_and_stay_episodes_go_on_after_success_and_the_start_curriculum_eases_them():
-    from fcca_mj.scenario import with_start_fraction
+    from fcca_mj.task.scenario import with_start_fraction
 
     cfg = load_scenario("open")
     ep = cfg.sample(3)

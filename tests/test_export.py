@@ -1,4 +1,4 @@
-"""ONNX export (parity, metadata, dynamic batch) and the numpy + onnxruntime runner in fcca_mj.deploy."""
+"""ONNX export (parity, metadata, dynamic batch) and the numpy + onnxruntime runner in fcca_mj.deploy.runner."""
 
 import json
 import subprocess
@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 
 from fcca_mj.cli import main
-from fcca_mj.deploy import (INPUT_NAMES, FormationRunner, ObsParams, OnnxActor, VelocityEstimator, body_twist,
-                            build_inputs, clean_commands)
-from fcca_mj.scenario import episode_seed, load_scenario
-from fcca_mj.task import FCCATask
+from fcca_mj.deploy.runner import (INPUT_NAMES, FormationRunner, ObsParams, OnnxActor, VelocityEstimator, body_twist,
+                                   build_inputs, clean_commands)
+from fcca_mj.task.fcca_task import FCCATask
+from fcca_mj.task.scenario import episode_seed, load_scenario
 
 
 @pytest.fixture(scope="module")
@@ -45,14 +45,14 @@ def test_export_parity_metadata_and_latency(exported):
     cfg = load_scenario("complex")
     assert actor.params == ObsParams.from_scenario(cfg)
     for b in (1, 3, 17):  # any batch size runs
-        from fcca_mj.export import sample_observations
+        from fcca_mj.deploy.export import sample_observations
 
         a = actor(sample_observations(3, b, seed=b))
         assert a.shape == (b, 2) and np.all(np.abs(a) <= 1.0)
 
 
 def test_export_refuses_failed_parity(tiny_policy, tmp_path):
-    from fcca_mj.export import ExportError, export_onnx
+    from fcca_mj.deploy.export import ExportError, export_onnx
 
     with pytest.raises(ExportError, match="parity"):
         export_onnx(tiny_policy, tmp_path / "a.onnx", n_random=8, n_rollout=0, latency_runs=5, tolerance=-1.0)
@@ -60,7 +60,7 @@ def test_export_refuses_failed_parity(tiny_policy, tmp_path):
 
 @pytest.mark.parametrize("tier", ["planar", "wheeled"])
 def test_build_inputs_equal_task_policy_obs(tier):
-    """deploy.build_inputs (numpy only) gives exactly the task's actor inputs for the same state."""
+    """runner.build_inputs (numpy only) gives exactly the task's actor inputs for the same state."""
     cfg = load_scenario("complex")
     task = FCCATask(cfg, tier, n_envs=2, seed=3)
     task.reset()
@@ -85,8 +85,8 @@ def test_runner_reproduces_torch_actions_from_raw_positions(tiny_policy, exporte
     """
     import torch
 
-    from fcca_mj.policy import DeterministicActor
-    from fcca_mj.train import load_policy
+    from fcca_mj.rl.policy import DeterministicActor
+    from fcca_mj.rl.train import load_policy
 
     path, _ = exported
     model = load_policy(tiny_policy)
@@ -174,7 +174,7 @@ def test_deploy_imports_without_torch_or_mujoco(exported):
         for name in ("torch", "mujoco", "stable_baselines3", "gymnasium"):
             sys.modules[name] = None  # any import of them raises ImportError
         import numpy as np
-        import fcca_mj.deploy as d
+        import fcca_mj.deploy.runner as d
         goals = np.array([[4.0, 6.0], [6.0, 6.0], [5.0, 7.732]])
         r = d.FormationRunner({str(path)!r}, goals)
         cmd = r.step(np.array([[-5.0, -5.0], [-5.0, -4.0], [-5.0, -3.0]]), np.array([[0.0, 0.0], [2.0, 1.0]]))
@@ -190,9 +190,9 @@ def test_deploy_imports_without_torch_or_mujoco(exported):
 
 
 def test_export_of_the_papers_lstm_network_keeps_parity(tmp_path):
-    from fcca_mj.env import FCCAVecEnv
-    from fcca_mj.export import export_onnx
-    from fcca_mj.train import build_model, make_config
+    from fcca_mj.deploy.export import export_onnx
+    from fcca_mj.rl.train import build_model, make_config
+    from fcca_mj.task.env import FCCAVecEnv
 
     build_model(make_config(scenario="simple", encoder="lstm"), FCCAVecEnv("simple", n_envs=1)).save(tmp_path / "p.zip")
     report = export_onnx(tmp_path / "p.zip", tmp_path / "a.onnx", n_random=64, n_rollout=10, latency_runs=5)
@@ -201,9 +201,9 @@ def test_export_of_the_papers_lstm_network_keeps_parity(tmp_path):
 
 def test_export_of_the_from_scratch_options_keeps_parity(tmp_path):
     """Bounded mean, the agent-specific critic, the obstacle context, a narrower actor: ONNX matches torch."""
-    from fcca_mj.env import FCCAVecEnv
-    from fcca_mj.export import export_onnx
-    from fcca_mj.train import build_model, make_config
+    from fcca_mj.deploy.export import export_onnx
+    from fcca_mj.rl.train import build_model, make_config
+    from fcca_mj.task.env import FCCAVecEnv
 
     cfg = make_config(scenario="simple", encoder="deepset", bounded_mean=True, critic_input="global+local",
                       obstacle_context=True, hidden=64)
@@ -216,12 +216,12 @@ def test_export_of_a_discrete_policy_gives_the_grid_velocity_and_stops_at_the_go
     """The paper's 18 x 5 actions: the exported actor outputs the most likely cell's velocity, 0 at the goal."""
     import torch
 
-    from fcca_mj.actions import SPEED_FRACTIONS
-    from fcca_mj.env import FCCAVecEnv
-    from fcca_mj.export import export_onnx
-    from fcca_mj.observe import GOAL_DISTANCE_FEATURE, NEAR_SCALE
-    from fcca_mj.policy import DeterministicActor
-    from fcca_mj.train import build_model, make_config
+    from fcca_mj.deploy.export import export_onnx
+    from fcca_mj.rl.policy import DeterministicActor
+    from fcca_mj.rl.train import build_model, make_config
+    from fcca_mj.task.actions import SPEED_FRACTIONS
+    from fcca_mj.task.env import FCCAVecEnv
+    from fcca_mj.task.observe import GOAL_DISTANCE_FEATURE, NEAR_SCALE
 
     cfg = make_config(scenario="simple", encoder="deepset", action_space="discrete")
     model = build_model(cfg, FCCAVecEnv("simple", n_envs=1, action_kind="discrete"))
@@ -239,12 +239,12 @@ def test_export_of_a_discrete_policy_gives_the_grid_velocity_and_stops_at_the_go
 
 
 def test_stochastic_evaluation_of_a_discrete_policy_commands_grid_velocities():
-    from fcca_mj.actions import SPEED_FRACTIONS
-    from fcca_mj.env import FCCAVecEnv
-    from fcca_mj.evaluate import policy_actor
-    from fcca_mj.scenario import load_scenario
-    from fcca_mj.task import FCCATask
-    from fcca_mj.train import build_model, make_config
+    from fcca_mj.rl.evaluate import policy_actor
+    from fcca_mj.rl.train import build_model, make_config
+    from fcca_mj.task.actions import SPEED_FRACTIONS
+    from fcca_mj.task.env import FCCAVecEnv
+    from fcca_mj.task.fcca_task import FCCATask
+    from fcca_mj.task.scenario import load_scenario
 
     model = build_model(make_config(scenario="open", action_space="discrete"),
                         FCCAVecEnv("open", n_envs=1, action_kind="discrete"))

@@ -1,7 +1,7 @@
 import numpy as np
 
-from fcca_mj.formation import desired_laplacian, formation_error
-from fcca_mj.scenario import load_scenario
+from fcca_mj.task.formation import desired_laplacian, formation_error
+from fcca_mj.task.scenario import load_scenario
 
 TRI = load_scenario("complex").desired_offsets()
 L_DES = desired_laplacian(TRI)

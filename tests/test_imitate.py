@@ -5,8 +5,8 @@ import json
 import pytest
 import torch
 
-from fcca_mj.imitate import imitate
-from fcca_mj.train import load_policy, make_config, train
+from fcca_mj.rl.imitate import imitate
+from fcca_mj.rl.train import load_policy, make_config, train
 
 TINY = dict(n_envs=8, n_steps=64, batch_size=512, n_epochs=2, eval_episodes=8, final_eval_episodes=10)
 

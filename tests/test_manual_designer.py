@@ -11,14 +11,14 @@ from pathlib import Path
 
 import pytest
 
-import fcca_mj.tune as tune_mod
+import fcca_mj.design.tune as tune_mod
 from fake_llm_server import FakeLLMServer, reply
 from fcca_mj import cli
-from fcca_mj.designers import AwaitingReply, DesignRequest, StaleReply, design_reward, make_designer
-from fcca_mj.designers.anthropic_designer import AnthropicDesigner
-from fcca_mj.designers.manual import render_prompt
-from fcca_mj.scenario import load_scenario
-from fcca_mj.tune import load_run, make_tune_config, resume_config, tune
+from fcca_mj.design.designers import AwaitingReply, DesignRequest, StaleReply, design_reward, make_designer
+from fcca_mj.design.designers.anthropic_designer import AnthropicDesigner
+from fcca_mj.design.designers.manual import render_prompt
+from fcca_mj.design.tune import load_run, make_tune_config, resume_config, tune
+from fcca_mj.task.scenario import load_scenario
 
 from test_tune import GOOD, TINY  # the tuning tests' reward and tiny PPO settings
 

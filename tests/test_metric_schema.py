@@ -7,9 +7,9 @@ import dataclasses
 
 import numpy as np
 
-from fcca_mj import metric_schema as S
-from fcca_mj.metric_schema import METRICS, metrics_of
-from fcca_mj.metrics import EpisodeMetrics, aggregate
+from fcca_mj.task import metric_schema as S
+from fcca_mj.task.metric_schema import METRICS, metrics_of
+from fcca_mj.task.metrics import EpisodeMetrics, aggregate
 
 
 def report(controller: str = "x", **metrics) -> dict:
@@ -27,8 +27,8 @@ def produced_keys(metrics: dict) -> set[str]:
 
 def test_every_metric_evaluation_produces_has_a_schema_entry():
     from fcca_mj.baselines import make_controller
-    from fcca_mj.evaluate import controller_actor, evaluate
-    from fcca_mj.scenario import load_scenario
+    from fcca_mj.rl.evaluate import controller_actor, evaluate
+    from fcca_mj.task.scenario import load_scenario
 
     r = evaluate(load_scenario("simple"), "planar", controller_actor(make_controller("scripted")), "scripted",
                  seeds=[0, 1], n_per_seed=2, progress=False)
@@ -41,8 +41,8 @@ def test_every_metric_evaluation_produces_has_a_schema_entry():
 
 
 def test_the_wheeled_tiers_diagnostics_have_schema_entries():
-    from fcca_mj.scenario import load_scenario
-    from fcca_mj.task import FCCATask
+    from fcca_mj.task.fcca_task import FCCATask
+    from fcca_mj.task.scenario import load_scenario
 
     task = FCCATask(load_scenario("open"), "wheeled", n_envs=1)
     task.reset([0], [0])
@@ -64,7 +64,7 @@ def test_schema_entries_are_complete():
 
 
 def test_eval_summary_shows_its_columns():
-    from fcca_mj.evaluate import format_table
+    from fcca_mj.rl.evaluate import format_table
 
     text = format_table(report())
     for m in metrics_of(S.EVAL_SUMMARY):
@@ -74,7 +74,7 @@ def test_eval_summary_shows_its_columns():
 def test_table_ii_and_its_chart_show_their_columns():
     import matplotlib.pyplot as plt
 
-    from fcca_mj.compare import bar_figure, table_markdown
+    from fcca_mj.rl.compare import bar_figure, table_markdown
 
     md = table_markdown([report("a"), report("b", avg_time_s=None)])
     header = next(line for line in md.splitlines() if line.startswith("| method"))
@@ -90,8 +90,8 @@ def test_table_ii_and_its_chart_show_their_columns():
 def test_table_i_its_figure_and_the_tuning_log_show_their_columns(tmp_path):
     import matplotlib.pyplot as plt
 
-    from fcca_mj.report import markdown, metrics_figure
-    from fcca_mj.tune import HEADER, format_row
+    from fcca_mj.design.report import markdown, metrics_figure
+    from fcca_mj.design.tune import HEADER, format_row
 
     m = report()["metrics"]
     cands = [{"candidate": 0, "state": "finished", "error": None, "metrics": m}]
@@ -119,7 +119,7 @@ def test_table_i_its_figure_and_the_tuning_log_show_their_columns(tmp_path):
 
 
 def test_selection_order_reads_the_schema():
-    from fcca_mj.tune import SELECTION_ORDER, SUCCESS_BOUND
+    from fcca_mj.design.tune import SELECTION_ORDER, SUCCESS_BOUND
 
     assert SELECTION_ORDER[0] == (SUCCESS_BOUND, "higher")
     assert [k for k, _ in SELECTION_ORDER[1:]] == list(S.SELECTION[1:])
@@ -127,8 +127,8 @@ def test_selection_order_reads_the_schema():
 
 
 def test_sim2sim_and_the_designer_history_show_their_columns():
-    from fcca_mj.prompts import history_table, metrics_table
-    from fcca_mj.sim2sim import format_report
+    from fcca_mj.deploy.sim2sim import format_report
+    from fcca_mj.design.prompts import history_table, metrics_table
 
     m = report()["metrics"]
     profile = {"report": {"metrics": m}, "difference": {k: 0.0 for k in m}, "verdict": "PASS", "text": "t",

@@ -2,7 +2,7 @@ import json
 
 import pytest
 
-from fcca_mj.metrics import SCHEMA, EpisodeMetrics, aggregate, eval_report, validate_report
+from fcca_mj.task.metrics import SCHEMA, EpisodeMetrics, aggregate, eval_report, validate_report
 
 
 def _ep(seed, success, t=None, coll=False):
@@ -34,7 +34,7 @@ def test_report_schema_roundtrip():
 def test_json_outputs_get_the_same_file_mode_as_any_other_output(tmp_path):
     import os
 
-    from fcca_mj.evaluate import write_json_atomic
+    from fcca_mj.rl.evaluate import write_json_atomic
 
     write_json_atomic(tmp_path / "eval.json", {"a": 1})
     (tmp_path / "plain.md").write_text("x")

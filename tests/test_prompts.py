@@ -7,7 +7,7 @@ import dataclasses
 import pytest
 
 from fcca_mj import PROMPTS, prompts
-from fcca_mj.observe import OBS_CLASSES
+from fcca_mj.task.observe import OBS_CLASSES
 
 EXPECTED = {"system", "task", "observation", "output_format", "initial", "feedback", "execution_error"}
 
@@ -99,7 +99,7 @@ def test_stage_prompts():
 def test_the_reply_rules_name_what_the_checker_refuses():
     # a model that follows the stated rules must not be refused: a helper named `_finite` was (rule no-private)
     # while the rules spoke only of double underscores
-    from fcca_mj.reward_api import RewardRejected, compile_reward
+    from fcca_mj.design.reward_api import RewardRejected, compile_reward
 
     with pytest.raises(RewardRejected) as info:
         compile_reward("def _finite(x):\n    return x\n\ndef compute_reward(obs):\n"

@@ -12,10 +12,10 @@ import pytest
 
 from fcca_mj.baselines import make_controller
 from fcca_mj.cli import main
-from fcca_mj.evaluate import controller_actor
-from fcca_mj.render import RenderError, SceneRenderer, gl_backend, render_episode
-from fcca_mj.scenario import episode_seed, load_scenario
-from fcca_mj.task import FCCATask
+from fcca_mj.deploy.render import RenderError, SceneRenderer, gl_backend, render_episode
+from fcca_mj.rl.evaluate import controller_actor
+from fcca_mj.task.fcca_task import FCCATask
+from fcca_mj.task.scenario import episode_seed, load_scenario
 
 W, H = 160, 120
 
@@ -77,8 +77,8 @@ def test_robot_pixels_move_with_the_robots(tier):
 def test_frame_shows_robots_markers_and_the_episode_state():
     """Robots' footprints in their colour cover a fair area, the text box says time, step and state, and the
     state follows the episode (a collision is shown as one)."""
+    from fcca_mj.deploy.render import _rgb
     from fcca_mj.plots import ROBOT_COLORS
-    from fcca_mj.render import _rgb
 
     cfg = load_scenario("simple")
     task = FCCATask(cfg, "planar", n_envs=1)
@@ -162,9 +162,9 @@ def test_falls_back_to_osmesa_when_egl_fails():
         def broken(self, *a, **k):
             raise RuntimeError("no EGL display (simulated)")
         mujoco.egl.GLContext.__init__ = broken
-        from fcca_mj.render import SceneRenderer, gl_backend
-        from fcca_mj.scenario import load_scenario
-        from fcca_mj.task import FCCATask
+        from fcca_mj.deploy.render import SceneRenderer, gl_backend
+        from fcca_mj.task.fcca_task import FCCATask
+        from fcca_mj.task.scenario import load_scenario
         task = FCCATask(load_scenario("simple"), "planar", n_envs=1)
         task.reset([0], [1])
         r = SceneRenderer(task, 64, 48)
@@ -181,7 +181,7 @@ def test_falls_back_to_osmesa_when_egl_fails():
 def test_says_what_to_install_when_nothing_works():
     res = _run("""
         import sys
-        import fcca_mj.render as render
+        import fcca_mj.deploy.render as render
         def missing(name):  # what a machine without Mesa's libraries raises
             raise OSError(f"lib{'EGL' if name == 'egl' else 'OSMesa'}.so: cannot open shared object file")
         render._load_context_class = missing

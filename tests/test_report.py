@@ -10,7 +10,7 @@ from pathlib import Path
 from urllib.parse import unquote
 
 from fcca_mj import REWARDS
-from fcca_mj.report import terms_of, write_report
+from fcca_mj.design.report import terms_of, write_report
 
 TEMPLATE_LIKE = """\
 raise SystemExit("a reward file is parsed by the report, never run")

@@ -6,8 +6,8 @@ import time
 import numpy as np
 import pytest
 
-from fcca_mj import reward_api as ra
-from fcca_mj.observe import sample_reward_obs
+from fcca_mj.design import reward_api as ra
+from fcca_mj.task.observe import sample_reward_obs
 
 GOOD = """\
 WEIGHTS = {"progress": 5.0, "collision": 50.0}
@@ -240,7 +240,7 @@ def test_time_bound_works_outside_the_main_thread():
 
 
 def test_per_agent_promise_is_checked():
-    from fcca_mj.reward_api import RewardRejected, compile_reward
+    from fcca_mj.design.reward_api import RewardRejected, compile_reward
 
     team_max = ("PER_AGENT = True\n"
                 "def compute_reward(obs):\n"
@@ -255,7 +255,7 @@ def test_per_agent_promise_is_checked():
 
 # --- nothing a reward does may crash, hang or blow up the process that loads or uses it -------------------
 
-from fcca_mj import reward_isolation  # noqa: E402
+from fcca_mj.design import reward_isolation  # noqa: E402
 
 SPEED = "    return obs.agent.speed, {}\n"
 

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from fcca_mj import REWARDS
-from fcca_mj import reward_api as ra
-from fcca_mj.observe import sample_reward_obs
+from fcca_mj.design import reward_api as ra
+from fcca_mj.task.observe import sample_reward_obs
 
 SHIPPED = ["human", "paper_llm", "goal_only", "template"]
 
@@ -122,8 +122,8 @@ def test_render_template_rejects_bad_weights(weights):
 
 @pytest.mark.parametrize("name", SHIPPED)
 def test_shipped_reward_drives_the_task(rewards, name):
-    from fcca_mj.scenario import load_scenario
-    from fcca_mj.task import FCCATask
+    from fcca_mj.task.fcca_task import FCCATask
+    from fcca_mj.task.scenario import load_scenario
 
     task = FCCATask(load_scenario("complex"), n_envs=2, reward_fn=rewards[name], seed=0)
     task.reset(seeds=[0, 1])

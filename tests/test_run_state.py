@@ -11,8 +11,8 @@ import pytest
 
 from fcca_mj import REWARDS
 from fcca_mj import run_state
+from fcca_mj.rl.train import TrainError, make_config, train
 from fcca_mj.run_lock import RunLock
-from fcca_mj.train import TrainError, make_config, train
 
 # no curriculum: NAN_REWARD misbehaves only far from the goals, where the real start lies
 TINY = dict(n_envs=4, n_steps=32, batch_size=128, n_epochs=1, eval_every=10_000, eval_episodes=2,
@@ -126,7 +126,7 @@ def test_a_truncated_real_policy_is_refused_by_name(tmp_path, tiny_policy):
     data = (tiny_policy / "policy.zip").read_bytes() if tiny_policy.is_dir() else tiny_policy.read_bytes()
     cut = tmp_path / "cut.zip"
     cut.write_bytes(data[: len(data) // 2])
-    from fcca_mj.train import load_policy
+    from fcca_mj.rl.train import load_policy
 
     with pytest.raises(TrainError, match="cut.zip cannot be loaded"):
         load_policy(cut)

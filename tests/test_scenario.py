@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from fcca_mj.scenario import BUILTIN, ScenarioError, load_scenario, make_scenario
+from fcca_mj.task.scenario import BUILTIN, ScenarioError, load_scenario, make_scenario
 
 
 def test_builtin_numbers_match_the_paper():
@@ -82,7 +82,7 @@ def test_user_files(tmp_path):
 
 
 def test_with_active_obstacles_parks_the_rest_far_from_the_team():
-    from fcca_mj.scenario import with_active_obstacles
+    from fcca_mj.task.scenario import with_active_obstacles
 
     cfg = load_scenario("complex")
     for seed in range(20):

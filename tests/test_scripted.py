@@ -3,9 +3,9 @@
 import pytest
 
 from fcca_mj.baselines import make_controller
-from fcca_mj.evaluate import controller_actor, run_episodes
-from fcca_mj.metrics import aggregate
-from fcca_mj.scenario import load_scenario
+from fcca_mj.rl.evaluate import controller_actor, run_episodes
+from fcca_mj.task.metrics import aggregate
+from fcca_mj.task.scenario import load_scenario
 
 
 @pytest.mark.parametrize("tier, episodes", [("planar", 100), ("wheeled", 20)])

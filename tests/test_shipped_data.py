@@ -9,8 +9,8 @@ from pathlib import Path
 import pytest
 
 from fcca_mj import MODELS, PROMPTS, REWARDS, cli, shipped
-from fcca_mj.train import make_config, resolve_policy
-from fcca_mj.tune import make_tune_config, rewards_root, runs_root
+from fcca_mj.design.tune import make_tune_config, rewards_root, runs_root
+from fcca_mj.rl.train import make_config, resolve_policy
 
 
 def test_the_data_folders_are_package_data():
@@ -52,6 +52,6 @@ def test_version_is_the_installed_one(capsys):
 
 def test_import_registers_the_env_without_loading_the_simulator():
     code = ("import sys, fcca_mj, gymnasium; assert 'fcca_mj/FCCA-v0' in gymnasium.registry; "
-            "print(sorted(m for m in ('mujoco', 'torch', 'fcca_mj.env') if m in sys.modules))")
+            "print(sorted(m for m in ('mujoco', 'torch', 'fcca_mj.task.env') if m in sys.modules))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "[]"

@@ -8,13 +8,13 @@ import numpy as np
 import pytest
 
 from fcca_mj.cli import main
-from fcca_mj.deploy import INPUT_NAMES, METADATA_KEY, ObsParams
-from fcca_mj.evaluate import policy_actor
-from fcca_mj.observe import NEAR_SCALE
-from fcca_mj.scenario import episode_seed, load_scenario
-from fcca_mj.sim2sim import (PROFILES, MeasuredActor, Perturbation, Sim2SimError, Thresholds, _paired, apply_physics,
-                             judge, load_actor, run_sim2sim)
-from fcca_mj.task import FCCATask
+from fcca_mj.deploy.runner import INPUT_NAMES, METADATA_KEY, ObsParams
+from fcca_mj.deploy.sim2sim import (PROFILES, MeasuredActor, Perturbation, Sim2SimError, Thresholds, _paired,
+                                    apply_physics, judge, load_actor, run_sim2sim)
+from fcca_mj.rl.evaluate import policy_actor
+from fcca_mj.task.fcca_task import FCCATask
+from fcca_mj.task.observe import NEAR_SCALE
+from fcca_mj.task.scenario import episode_seed, load_scenario
 
 
 def goal_seeker_onnx(path, cfg, gain: float = 2.0):
@@ -123,7 +123,7 @@ def test_perturbation_parsing_and_cli_errors(tiny_policy, capsys):
 
 def test_nominal_measured_actor_equals_policy_actor(tiny_policy):
     """With no perturbation the wrapper's rebuilt inputs give exactly SB3's deterministic actions."""
-    from fcca_mj.train import load_policy
+    from fcca_mj.rl.train import load_policy
 
     cfg = load_scenario("open")
     task = FCCATask(cfg, "planar", n_envs=2)

@@ -11,11 +11,11 @@ import numpy as np
 import pytest
 
 from fcca_mj import REWARDS
-from fcca_mj.evaluate import policy_actor, run_episodes
-from fcca_mj.metrics import aggregate
-from fcca_mj.scenario import load_scenario
-from fcca_mj.callbacks import PlateauRule
-from fcca_mj.train import TrainError, load_policy, make_config, train
+from fcca_mj.rl.callbacks import PlateauRule
+from fcca_mj.rl.evaluate import policy_actor, run_episodes
+from fcca_mj.rl.train import TrainError, load_policy, make_config, train
+from fcca_mj.task.metrics import aggregate
+from fcca_mj.task.scenario import load_scenario
 
 TINY = dict(n_envs=8, n_steps=64, batch_size=512, n_epochs=4, eval_episodes=8, final_eval_episodes=20)
 
@@ -34,8 +34,8 @@ def test_the_default_recipe_learns_open_with_the_human_reward(tmp_path):
     # the untrained policy on the same evaluation episodes
     from stable_baselines3 import PPO
 
-    from fcca_mj.env import FCCAVecEnv
-    from fcca_mj.policy import CTDEPolicy
+    from fcca_mj.rl.policy import CTDEPolicy
+    from fcca_mj.task.env import FCCAVecEnv
 
     fresh = PPO(CTDEPolicy, FCCAVecEnv("open", n_envs=2), seed=1, device="cpu")
     untrained = aggregate(run_episodes(load_scenario("open"), "planar", policy_actor(fresh), [0], 20,
@@ -177,9 +177,9 @@ def test_plateau_rule():
 
 
 def test_curriculum_moves_on_when_the_level_is_passed_and_never_lags_the_ramp():
-    from fcca_mj.env import FCCAVecEnv
-    from fcca_mj.metrics import EpisodeMetrics
-    from fcca_mj.callbacks import Curriculum
+    from fcca_mj.rl.callbacks import Curriculum
+    from fcca_mj.task.env import FCCAVecEnv
+    from fcca_mj.task.metrics import EpisodeMetrics
 
     vec = FCCAVecEnv("complex", n_envs=4, seed=0)
     vec.task.set_curriculum("obstacles")
@@ -259,8 +259,8 @@ def test_init_from_warm_starts_across_obstacle_counts(tmp_path, tiny_policy):
 
     cfg = make_config(scenario="simple", total_steps=128, n_envs=2, n_steps=64, n_epochs=1, batch_size=128,
                       eval_every=10**6, eval_episodes=1, final_eval_episodes=1, init_from=str(tiny_policy))
-    from fcca_mj.env import FCCAVecEnv
-    from fcca_mj.train import build_model, warm_start
+    from fcca_mj.rl.train import build_model, warm_start
+    from fcca_mj.task.env import FCCAVecEnv
 
     model = build_model(make_config(scenario="simple", n_steps=64, batch_size=64, seed=3), FCCAVecEnv("simple", n_envs=1))
     fresh = warm_start(model, tiny_policy)
@@ -275,8 +275,8 @@ def test_init_from_warm_starts_across_obstacle_counts(tmp_path, tiny_policy):
 
 
 def test_build_model_passes_the_fine_tuning_settings_to_ppo():
-    from fcca_mj.env import FCCAVecEnv
-    from fcca_mj.train import build_model
+    from fcca_mj.rl.train import build_model
+    from fcca_mj.task.env import FCCAVecEnv
 
     model = build_model(make_config(target_kl=0.01, n_epochs=3, encoder="deepset"), FCCAVecEnv("open", n_envs=1))
     assert model.target_kl == 0.01 and model.n_epochs == 3
@@ -290,8 +290,8 @@ def test_critic_input_decides_what_the_value_reads_and_never_the_actor(critic_in
     """global: the value ignores the local view; global+local: it reads it. The actor never reads the state."""
     import torch
 
-    from fcca_mj.env import FCCAVecEnv
-    from fcca_mj.train import build_model
+    from fcca_mj.rl.train import build_model
+    from fcca_mj.task.env import FCCAVecEnv
 
     env = FCCAVecEnv("simple", n_envs=2, seed=0)
     model = build_model(make_config(encoder="deepset", critic_input=critic_input), env)
@@ -312,9 +312,9 @@ def test_critic_input_decides_what_the_value_reads_and_never_the_actor(critic_in
 def test_bounded_mean_keeps_the_mean_action_inside_the_clip_and_survives_save_and_load(tmp_path):
     import torch
 
-    from fcca_mj.env import FCCAVecEnv
-    from fcca_mj.policy import DeterministicActor
-    from fcca_mj.train import build_model
+    from fcca_mj.rl.policy import DeterministicActor
+    from fcca_mj.rl.train import build_model
+    from fcca_mj.task.env import FCCAVecEnv
 
     env = FCCAVecEnv("simple", n_envs=1, seed=0)
     obs = {k: torch.as_tensor(v) for k, v in env.reset().items()}
@@ -345,7 +345,7 @@ def test_a_policy_trained_without_obstacles_evaluates_where_there_are_some(tiny_
 @pytest.mark.parametrize("final_policy", ["best", "last"])
 def test_final_policy_best_keeps_the_checkpoint_with_the_highest_evaluation_success(tmp_path, monkeypatch,
                                                                                    final_policy):
-    import fcca_mj.train as train_module
+    import fcca_mj.rl.train as train_module
 
     # evaluations at 512, 1024, 1536, 2048 env steps (8 envs: the step count moves by 8) get scripted success
     real_evaluate, scripted = train_module.evaluate, [0.2, 0.6, 0.6, 0.1]
@@ -377,9 +377,9 @@ def test_final_policy_best_keeps_the_checkpoint_with_the_highest_evaluation_succ
 def test_obstacle_context_lets_the_obstacle_encoder_see_the_agents_own_motion():
     import torch
 
-    from fcca_mj.env import FCCAVecEnv
-    from fcca_mj.observe import AGENT_VELOCITY
-    from fcca_mj.train import build_model
+    from fcca_mj.rl.train import build_model
+    from fcca_mj.task.env import FCCAVecEnv
+    from fcca_mj.task.observe import AGENT_VELOCITY
 
     obs = {k: torch.as_tensor(v) for k, v in FCCAVecEnv("complex", n_envs=2, seed=0).reset().items()}
     moving = obs["agent"].clone()

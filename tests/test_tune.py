@@ -10,12 +10,12 @@ from pathlib import Path
 
 import pytest
 
-import fcca_mj.tune as tune_mod
+import fcca_mj.design.tune as tune_mod
 from fake_llm_server import FakeLLMServer, reply
 from fcca_mj import cli
-from fcca_mj.metrics import validate_report
-from fcca_mj.tune import (TuneError, choose, load_run, make_tune_config, resume_config, selection_key,
-                          selection_reason, success_interval, tune)
+from fcca_mj.design.tune import (TuneError, choose, load_run, make_tune_config, resume_config, selection_key,
+                                 selection_reason, success_interval, tune)
+from fcca_mj.task.metrics import validate_report
 
 # tiny PPO: a few hundred env steps per candidate, no periodic evaluation unless asked
 TINY = {"n_envs": 4, "n_steps": 32, "batch_size": 64, "n_epochs": 2, "eval_every": 10**6, "eval_episodes": 2,
@@ -354,11 +354,11 @@ def test_train_scenario_trains_there_and_evaluates_on_the_task(tmp_path, monkeyp
     assert (rec["phase"], rec["scenario"], rec["train_scenario"]) == ("online", "open", str(crowded.resolve()))
     evaluated = json.loads((tmp_path / "rewards/crowd/iter_1/cand_0/eval.json").read_text())
     assert evaluated["scenario"] == "open"
-    from fcca_mj.report import markdown
+    from fcca_mj.design.report import markdown
 
     assert "then Algorithm 2 on `open` (trained on `crowded.toml`)" in markdown(tmp_path / "rewards/crowd",
                                                                                *load_run(tmp_path / "rewards/crowd"))
-    from fcca_mj.scenario import ScenarioError
+    from fcca_mj.task.scenario import ScenarioError
 
     with pytest.raises(ScenarioError, match="unknown scenario 'moon'"):
         tune(tiny_config(tmp_path, run="bad", train_scenario="moon"), root=tmp_path / "rewards")
@@ -378,7 +378,7 @@ def test_warm_train_overrides_apply_only_to_the_iterations_that_warm_start(tmp_p
     cfg = tiny_config(tmp_path, run="warm", candidates=1, iterations=2, warm_start_min_success=0.0,
                       warm_train_overrides={"learning_rate": 1e-4})
     tune(cfg, root=tmp_path / "rewards", log=lambda *_: None)
-    from fcca_mj.train import TrainConfig
+    from fcca_mj.rl.train import TrainConfig
 
     defaults = TrainConfig.model_fields
     assert seen["iter_0"] == (defaults["learning_rate"].default, None, defaults["curriculum"].default)  # plain
@@ -452,7 +452,7 @@ def test_tune_quality_reuses_only_a_human_run_the_budget_never_bound(tmp_path, m
     import importlib
 
     from fcca_mj import REWARDS
-    from fcca_mj.train import make_config
+    from fcca_mj.rl.train import make_config
 
     monkeypatch.syspath_prepend(str(Path(__file__).resolve().parents[1] / "benchmarks"))
     same_human_run = importlib.import_module("tune_quality").same_human_run

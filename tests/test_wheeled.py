@@ -4,7 +4,6 @@ import mujoco
 import numpy as np
 import pytest
 
-from fcca_mj.scenario import load_scenario
 from fcca_mj.sim import make_sim
 from fcca_mj.sim.kinematics import MECANUM, mecanum_fk
 from fcca_mj.sim.wheeled import (
@@ -14,6 +13,7 @@ from fcca_mj.sim.wheeled import (
     measure_tracking,
     robot_prefix,
 )
+from fcca_mj.task.scenario import load_scenario
 
 
 @pytest.fixture(scope="module")

@@ -11,7 +11,7 @@ from typing import Protocol
 
 import numpy as np
 
-from fcca_mj.observe import RewardObs
+from fcca_mj.task.observe import RewardObs
 
 
 class Controller(Protocol):

@@ -68,7 +68,7 @@ import math
 import numpy as np
 import pyrvo
 
-from fcca_mj.observe import RewardObs
+from fcca_mj.task.observe import RewardObs
 
 WORLD_SPACING = 100.0  # metres between the robots' private worlds inside the one simulator
 _PARK = 40.0  # inactive agents wait this far from their world's robot (beyond any neighbour distance)

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from fcca_mj.observe import RewardObs
+from fcca_mj.task.observe import RewardObs
 
 
 class ScriptedController:

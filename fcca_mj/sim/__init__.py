@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
-from fcca_mj.scenario import ScenarioConfig
 from fcca_mj.sim.base import Sim
+from fcca_mj.task.scenario import ScenarioConfig
 
 TIERS = ("planar", "wheeled")
 

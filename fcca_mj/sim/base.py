@@ -14,7 +14,7 @@ from typing import Sequence
 import mujoco
 import numpy as np
 
-from fcca_mj.scenario import Episode, ScenarioConfig
+from fcca_mj.task.scenario import Episode, ScenarioConfig
 
 
 class Sim(abc.ABC):

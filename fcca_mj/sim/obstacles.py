@@ -14,7 +14,7 @@ from typing import Sequence
 
 import numpy as np
 
-from fcca_mj.scenario import Episode
+from fcca_mj.task.scenario import Episode
 
 TURN_GAIN = 4.0  # yaw rate per rad of heading error [1/s]
 MAX_YAW_RATE = 2.5  # TurtleBot3-like turn-rate limit [rad/s]

@@ -23,10 +23,10 @@ import numpy as np
 from mujoco import batch as mjbatch
 
 from fcca_mj import MODELS
-from fcca_mj.deploy import YAW_HOLD_GAIN
-from fcca_mj.scenario import Episode, ScenarioConfig
+from fcca_mj.deploy.runner import YAW_HOLD_GAIN
 from fcca_mj.sim.base import Sim
 from fcca_mj.sim.obstacles import PatrolDriver
+from fcca_mj.task.scenario import Episode, ScenarioConfig
 
 PHYSICS_DT = 0.02  # [s]
 TIME_CONSTANT = 0.05  # velocity-tracking time constant of the actuators [s]

@@ -35,8 +35,7 @@ import numpy as np
 from mujoco import batch as mjbatch
 
 from fcca_mj import MODELS
-from fcca_mj.deploy import body_twist
-from fcca_mj.scenario import Episode, ScenarioConfig
+from fcca_mj.deploy.runner import body_twist
 from fcca_mj.sim.base import Sim
 from fcca_mj.sim.kinematics import (
     DIFF_DRIVE_WHEELS,
@@ -47,6 +46,7 @@ from fcca_mj.sim.kinematics import (
     mecanum_ik,
 )
 from fcca_mj.sim.obstacles import PatrolDriver
+from fcca_mj.task.scenario import Episode, ScenarioConfig
 
 SCENE_XML = MODELS / "arena" / "scene.xml"
 MECANUM_XML = MODELS / "mecanum" / "robot.xml"
@@ -364,7 +364,7 @@ def measure_tracking(commands, *, settle: float = 2.0, window: float = 1.0) -> n
     through `step_body` (no yaw hold); the velocity is the mean over the decisions
     of the window, after `settle` seconds, of all robots, in each chassis frame.
     """
-    from fcca_mj.scenario import load_scenario
+    from fcca_mj.task.scenario import load_scenario
 
     cmds = np.atleast_2d(np.asarray(commands, dtype=float))
     cfg = load_scenario("open")
@@ -478,7 +478,7 @@ def measure_speed(scenario: str = "complex", n_envs: int = 1, *, decisions: int 
     """
     import time
 
-    from fcca_mj.scenario import load_scenario
+    from fcca_mj.task.scenario import load_scenario
 
     cfg = load_scenario(scenario)
     sim = WheeledSim(cfg, n_envs, record_metrics=record_metrics)

@@ -1,4 +1,4 @@
-"""Weight template: fixed terms, tunable WEIGHTS (rewritten by `fcca_mj.reward_api.render_template`).
+"""Weight template: fixed terms, tunable WEIGHTS (rewritten by `fcca_mj.design.reward_api.render_template`).
 
 Every term is a dimensionless or SI quantity with a fixed sign (penalties <= 0, bonuses >= 0); a
 weight >= 0 scales it, and each scaled term is logged as reward/<name>. Only the WEIGHTS values are
