@@ -9,8 +9,9 @@ import numpy as np
 import pytest
 
 from fcca_mj.cli import main
-from fcca_mj.deploy.runner import (INPUT_NAMES, FormationRunner, ObsParams, OnnxActor, VelocityEstimator, body_twist,
+from fcca_mj.deploy.runner import (INPUT_NAMES, FormationRunner, ObsParams, OnnxActor, VelocityEstimator,
                                    build_inputs, clean_commands)
+from fcca_mj.sim.kinematics import body_twist
 from fcca_mj.task.fcca_task import FCCATask
 from fcca_mj.task.scenario import episode_seed, load_scenario
 
@@ -167,11 +168,11 @@ def test_velocity_estimator_uses_stamps_and_filter():
 
 
 def test_deploy_imports_without_torch_or_mujoco(exported):
-    """The runner needs numpy + onnxruntime only: import and run it with torch and mujoco blocked."""
+    """The runner needs numpy + onnxruntime only: import and run it with the rest of the stack blocked."""
     path, _ = exported
     code = textwrap.dedent(f"""
         import sys
-        for name in ("torch", "mujoco", "stable_baselines3", "gymnasium"):
+        for name in ("torch", "mujoco", "stable_baselines3", "gymnasium", "pydantic"):
             sys.modules[name] = None  # any import of them raises ImportError
         import numpy as np
         import fcca_mj.deploy.runner as d

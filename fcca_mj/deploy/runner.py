@@ -18,7 +18,8 @@ Per decision (10 Hz):
    to a world-frame velocity in m/s;
 5. `body_twist` turns that into the (vx, vy, wz) body twist a Mecanum base
    takes (e.g. a `geometry_msgs/Twist` on `cmd_vel`), with the same yaw hold
-   the simulator uses. The 240 Hz wheel-speed PD loop stays on the motor controller.
+   the simulator uses (`fcca_mj.sim.kinematics`, numpy-only like the rest).
+   The 240 Hz wheel-speed PD loop stays on the motor controller.
 
 See docs/deployment.md for the wiring into a ROS 2 node.
 """
@@ -32,6 +33,7 @@ from typing import Callable, Iterable, Sequence
 
 import numpy as np
 
+from fcca_mj.sim.kinematics import body_twist
 from fcca_mj.task import formation as fm
 from fcca_mj.task.observe import (ACTOR_INPUTS, K_OBSTACLES, NEAR_SCALE, OBSTACLE_FEATURES, POS_SCALE,
                                   agent_feature_size, local_view, policy_inputs, surface_gaps)
@@ -40,8 +42,6 @@ ACTOR_SCHEMA = "fcca-mj/actor/v1"
 METADATA_KEY = "fcca_mj"  # ONNX metadata_props key holding the ObsParams JSON
 INPUT_NAMES = ACTOR_INPUTS
 OUTPUT_NAME = "action"
-YAW_HOLD_GAIN = 5.0  # robots hold heading 0: yaw-rate command = -gain * yaw [1/s]; both tiers use it
-MAX_YAW_RATE_CMD = 2.0  # cap of the yaw-hold command [rad/s] (the planar tier limits the yaw torque instead)
 
 
 @dataclass
@@ -126,22 +126,6 @@ def clean_commands(actions: np.ndarray, max_speed: float, speed_limit: float | N
         norm = np.linalg.norm(v, axis=-1, keepdims=True)
         v = v * np.minimum(1.0, speed_limit / np.maximum(norm, 1e-12))
     return v
-
-
-def body_twist(cmd_world: np.ndarray, yaw: np.ndarray, yaw_gain: float = YAW_HOLD_GAIN,
-               max_yaw_rate: float = MAX_YAW_RATE_CMD) -> np.ndarray:
-    """World velocity commands (N, 2) and chassis yaws (N,) -> body twists (N, 3) = (vx, vy, wz).
-
-    The same transform and yaw hold as `WheeledSim.step`: the policy commands world-frame
-    velocities and the robots keep heading 0.
-    """
-    cmd = np.asarray(cmd_world, dtype=float)
-    yaw = np.asarray(yaw, dtype=float)
-    c, s = np.cos(yaw), np.sin(yaw)
-    vx = c * cmd[..., 0] + s * cmd[..., 1]
-    vy = -s * cmd[..., 0] + c * cmd[..., 1]
-    wz = np.clip(-yaw_gain * yaw, -max_yaw_rate, max_yaw_rate)
-    return np.stack([vx, vy, wz], axis=-1)
 
 
 class VelocityEstimator:

@@ -1,9 +1,17 @@
-"""Simulation tiers: `planar` (fast, training) and `wheeled` (240 Hz wheels, sim-to-sim check and video)."""
+"""Simulation tiers: `planar` (fast, training) and `wheeled` (240 Hz wheels, sim-to-sim check and video).
+
+The bottom of the package: it builds and steps the worlds of a `fcca_mj.task.scenario` config and
+episode, the one thing it takes from above, and imports nothing else from the areas. `kinematics`
+(numpy only) also serves the robot runner, so this file imports neither MuJoCo nor the scenario code.
+"""
 
 from __future__ import annotations
 
-from fcca_mj.sim.base import Sim
-from fcca_mj.task.scenario import ScenarioConfig
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:  # type hints only: importing `fcca_mj.sim.kinematics` must not load MuJoCo or pydantic
+    from fcca_mj.sim.base import Sim
+    from fcca_mj.task.scenario import ScenarioConfig
 
 TIERS = ("planar", "wheeled")
 

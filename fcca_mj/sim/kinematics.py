@@ -14,6 +14,11 @@ FL and RR and along (1, 1) for FR and RL, so
 
 Differential drive (TurtleBot): wheels ordered ``left, right`` (left at +y).
 
+``body_twist`` is the step before the Mecanum inverse kinematics: a world-frame velocity
+command into the chassis frame plus the heading hold. The wheeled tier and the robot runner
+(``fcca_mj.deploy.runner``) both call it, so the simulated robots obey what the real ones do;
+it lives here, at the bottom of the package, so that the simulator need not import the runner.
+
 Geometry has one source of truth, the MJCF: ``MecanumGeometry.from_model`` and
 ``DiffDriveGeometry.from_model`` read it from a compiled model (the wheeled tier
 does this); ``MECANUM`` and ``TURTLEBOT`` are the same numbers as constants for
@@ -29,6 +34,8 @@ import numpy as np
 
 MECANUM_WHEELS = ("fl_wheel", "fr_wheel", "rl_wheel", "rr_wheel")
 DIFF_DRIVE_WHEELS = ("left_wheel", "right_wheel")
+YAW_HOLD_GAIN = 5.0  # robots hold heading 0: yaw-rate command = -gain * yaw [1/s]; both tiers use it
+MAX_YAW_RATE_CMD = 2.0  # cap of the yaw-hold command [rad/s] (the planar tier limits the yaw torque instead)
 
 
 @dataclass(frozen=True)
@@ -106,3 +113,19 @@ def diff_drive_fk(wheels, geom: DiffDriveGeometry = TURTLEBOT) -> np.ndarray:
     w = np.asarray(wheels, float)
     r = geom.wheel_radius
     return np.stack([r * (w[..., 0] + w[..., 1]) / 2, r * (w[..., 1] - w[..., 0]) / geom.track], axis=-1)
+
+
+def body_twist(cmd_world: np.ndarray, yaw: np.ndarray, yaw_gain: float = YAW_HOLD_GAIN,
+               max_yaw_rate: float = MAX_YAW_RATE_CMD) -> np.ndarray:
+    """World velocity commands (N, 2) and chassis yaws (N,) -> body twists (N, 3) = (vx, vy, wz).
+
+    The same transform and yaw hold as `WheeledSim.step`: the policy commands world-frame
+    velocities and the robots keep heading 0.
+    """
+    cmd = np.asarray(cmd_world, dtype=float)
+    yaw = np.asarray(yaw, dtype=float)
+    c, s = np.cos(yaw), np.sin(yaw)
+    vx = c * cmd[..., 0] + s * cmd[..., 1]
+    vy = -s * cmd[..., 0] + c * cmd[..., 1]
+    wz = np.clip(-yaw_gain * yaw, -max_yaw_rate, max_yaw_rate)
+    return np.stack([vx, vy, wz], axis=-1)

@@ -23,8 +23,8 @@ import numpy as np
 from mujoco import batch as mjbatch
 
 from fcca_mj import MODELS
-from fcca_mj.deploy.runner import YAW_HOLD_GAIN
 from fcca_mj.sim.base import Sim
+from fcca_mj.sim.kinematics import YAW_HOLD_GAIN
 from fcca_mj.sim.obstacles import PatrolDriver
 from fcca_mj.task.scenario import Episode, ScenarioConfig
 

@@ -10,7 +10,7 @@ positions on the scenario radii).
 Per decision (`cfg.dt`, 24 physics steps at 240 Hz), in numpy, once:
 
 1. the robots' world-velocity command is rotated into each chassis frame by the
-   chassis yaw, a yaw-hold term (`deploy.body_twist`, as on the robots) is added, and
+   chassis yaw, a yaw-hold term (`kinematics.body_twist`, as on the robots) is added, and
    Mecanum inverse kinematics turns (vx, vy, wz) into four wheel-speed targets;
 2. obstacles get (v, omega) from `PatrolDriver` and differential-drive inverse
    kinematics turns it into two wheel-speed targets;
@@ -35,13 +35,13 @@ import numpy as np
 from mujoco import batch as mjbatch
 
 from fcca_mj import MODELS
-from fcca_mj.deploy.runner import body_twist
 from fcca_mj.sim.base import Sim
 from fcca_mj.sim.kinematics import (
     DIFF_DRIVE_WHEELS,
     MECANUM_WHEELS,
     DiffDriveGeometry,
     MecanumGeometry,
+    body_twist,
     diff_drive_ik,
     mecanum_ik,
 )
