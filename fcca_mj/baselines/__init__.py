@@ -3,6 +3,9 @@
 A controller maps the batched observation of `FCCATask.last_obs` (leading axes
 (E, N), agent frame) to actions (E, N, 2) in the env's units: desired world
 velocity / max_speed. Each robot uses only its own local observation.
+
+They read `fcca_mj.task.observe`'s observation classes and import nothing from `rl`, `design` or
+`deploy` (`rl.imitate` clones them).
 """
 
 from __future__ import annotations

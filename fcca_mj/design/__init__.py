@@ -9,6 +9,6 @@
 - `confidence`: Wilson and paired intervals of success rates (selection and the sim-to-sim gate);
 - `report`: a tuning run's Table I and figures.
 
-Imports `fcca_mj.rl`, `fcca_mj.task` and the shared top-level modules; nothing from `deploy`.
-This file imports nothing.
+May import `fcca_mj.sim`, `fcca_mj.task`, `fcca_mj.baselines`, `fcca_mj.rl` and the shared top-level
+modules; nothing from `deploy`. This file imports nothing.
 """

@@ -8,7 +8,7 @@
 - `evaluate`: the evaluation protocol (fixed episode seeds) and its metrics JSON;
 - `compare`: several eval JSONs as the paper's Table II.
 
-Imports `fcca_mj.task`, `fcca_mj.sim`, `fcca_mj.baselines` and the shared top-level modules, nothing from
-`deploy` and, from `design`, only `reward_api.load_reward` (imported when `train` loads a reward file).
-This file imports nothing, so `import fcca_mj.rl.compare` does not load torch.
+May import `fcca_mj.sim`, `fcca_mj.task`, `fcca_mj.baselines` and the shared top-level modules; nothing
+from `deploy` and, from `design`, only `reward_api` (imported when `train` loads its reward file). This
+file imports nothing, so `import fcca_mj.rl.compare` does not load torch.
 """

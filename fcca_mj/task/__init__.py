@@ -12,7 +12,8 @@ The modules in the order one episode passes through them:
 - `metrics`: the episode's metrics, their aggregation over episodes and seeds, the eval JSON;
 - `metric_schema`: the one list of those metrics, with titles, formats and which table shows them.
 
-Imports `fcca_mj.sim` and the package's data paths, nothing from `rl`, `design` or `deploy` (one
-exception: `FCCAEnv.render` draws with `fcca_mj.deploy.render`, imported only when a frame is asked for).
-This file imports nothing: the robot runner uses `formation` and `observe` where only numpy is installed.
+May import `fcca_mj.sim` and the shared top-level modules; nothing from `baselines`, `rl`, `design` or
+`deploy`, with one exception: `FCCAEnv.render` draws with `fcca_mj.deploy.render`, imported only when a
+frame is asked for. This file imports nothing: the robot runner uses `formation` and `observe` where only
+numpy is installed (tests/test_layout.py checks the layering).
 """
