@@ -94,6 +94,11 @@ with warnings.catch_warnings():
     for name in ("models/arena/scene.xml", "prompts/initial.md", "rewards/human/reward.py",
                  "rewards/template/reward.py", "rewards/progress_safe/policy.zip"):
         assert (data / name).is_file() and not (data / name).is_symlink(), name
+    # every module of every area folder (sim/, task/, rl/, design/designers/, ...) is in the wheel
+    modules = {p.relative_to(CHECKOUT) for p in (CHECKOUT / "fcca_mj").rglob("*.py")
+               if p.relative_to(CHECKOUT).parts[1] != "data" and "__pycache__" not in p.parts}
+    assert {m for m in modules if not (purelib / m).is_file()} == set()
+    assert "robot runner" in run([python, "-m", "fcca_mj.deploy.runner", "--help"], work, env)
 
 
 @pytest.mark.slow
