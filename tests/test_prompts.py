@@ -6,7 +6,8 @@ import dataclasses
 
 import pytest
 
-from fcca_mj import PROMPTS, prompts
+from fcca_mj import PROMPTS
+from fcca_mj.design import prompts
 from fcca_mj.task.observe import OBS_CLASSES
 
 EXPECTED = {"system", "task", "observation", "output_format", "initial", "feedback", "execution_error"}
