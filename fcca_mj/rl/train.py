@@ -106,7 +106,6 @@ def train(cfg: TrainConfig, out: str | Path, resume: bool = False, progress: boo
     run = Path(out)
     if resume:
         cfg = _resumed_config(run, cfg)
-        _require_steps_left(run, cfg)
     scenario = load_scenario(cfg.scenario)  # fails early on an unknown scenario
     reward_fn = load_reward_fn(cfg.reward)
     if cfg.init_from and not resume:
@@ -117,6 +116,8 @@ def train(cfg: TrainConfig, out: str | Path, resume: bool = False, progress: boo
         raise TrainError(f"cannot create the run directory {run}: {err.strerror or err}") from None
     with RunLock(run, TrainError):
         check_start(run, resume, overwrite, TrainError)  # under the lock: two starts cannot both pass
+        if resume:
+            _require_steps_left(run, cfg)
         return _train(cfg, run, scenario, reward_fn, resume, progress)
 
 
@@ -135,12 +136,8 @@ def _resumed_config(run: Path, cfg: TrainConfig) -> TrainConfig:
 
 
 def _require_steps_left(run: Path, cfg: TrainConfig) -> None:
-    """A resumed run must have steps left to train: with none there is nothing to continue."""
-    try:
-        done = int(json.loads((run / "checkpoints" / "state.json").read_text())["env_steps"])
-    except (OSError, ValueError, KeyError, TypeError):
-        raise TrainError(f"--resume: {run} holds no readable checkpoint (checkpoints/state.json); start the run "
-                         "again with --overwrite") from None
+    """A resumed run must have steps left to train (`check_start` has found its checkpoint)."""
+    done = int(json.loads((run / "checkpoints" / "state.json").read_text())["env_steps"])
     if done >= cfg.total_steps:
         raise TrainError(f"--resume: {run} has trained {done} of its {cfg.total_steps} env steps; give a larger "
                          "--total-steps to continue it")
