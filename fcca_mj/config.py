@@ -32,7 +32,7 @@ class TrainConfig(BaseModel):
                         description="reward directory, reward.py or a shipped reward's name, e.g. rewards/goal_only")
     scenario: str = Field("complex", description=SCENARIO_DESCRIPTION)
     tier: Literal["planar", "wheeled"] = Field("planar", description=TIER_DESCRIPTION)
-    total_steps: int = Field(1_000_000, gt=0, description="hard budget in environment (team) steps; PPO collects "
+    total_steps: int = Field(2_000_000, gt=0, description="hard budget in environment (team) steps; PPO collects "
                              "whole rollouts, so it is rounded up to a multiple of n_steps x n_envs")
     seed: int = Field(0, description="seed of PPO and the training environments; evaluations during and after "
                       "training play this evaluation seed's fixed episodes")
@@ -59,8 +59,9 @@ class TrainConfig(BaseModel):
     obstacle_context: bool = Field(False, description="the obstacle encoder sees, with every obstacle, the agent's own "
                                    "goal and velocity and the obstacle's velocity relative to it (see ActorEncoder)")
     hidden: int = Field(128, gt=0, description="width of the actor's layers (the paper's 128)")
-    bounded_mean: bool = Field(False, description="tanh on the policy's mean action, so it cannot drift past the "
-                               "env's [-1, 1] clip where every sample becomes the same action (see CTDEPolicy)")
+    bounded_mean: bool = Field(True, description="tanh on the policy's mean action, so it cannot drift past the "
+                               "env's [-1, 1] clip where every sample becomes the same action (see CTDEPolicy); "
+                               "continuous actions only, the discrete grid has no mean")
     log_std_init: float = Field(-0.5, description="initial log std of the Gaussian policy (SB3's is 0: std 1 of the "
                                 "unit action, which makes the robots bump into each other at the start)")
     team_reward: float = Field(0.5, ge=0, le=1, description="weight of the team mean in each agent's reward")

@@ -274,6 +274,15 @@ def test_init_from_warm_starts_across_obstacle_counts(tmp_path, tiny_policy):
     assert json.loads((tmp_path / "run" / "warm_start.json").read_text())["fresh"] == fresh
 
 
+def test_init_from_a_policy_with_the_other_action_head_is_refused(tmp_path, tiny_policy):
+    """The default policy bounds its mean (tanh): warm-starting it without the flag that matches would
+    copy a head that then acts differently, so the start is refused, naming the setting that continues it."""
+    cfg = make_config(scenario="open", total_steps=128, bounded_mean=False, init_from=str(tiny_policy), **TINY)
+    with pytest.raises(TrainError, match=r"trained with bounded_mean=true; give --set bounded_mean=true"):
+        train(cfg, tmp_path / "run", progress=False)
+    assert not (tmp_path / "run").exists()
+
+
 def test_build_model_passes_the_fine_tuning_settings_to_ppo():
     from fcca_mj.rl.train import build_model
     from fcca_mj.task.env import FCCAVecEnv

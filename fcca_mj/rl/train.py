@@ -83,7 +83,7 @@ def build_model(cfg: TrainConfig, env) -> PPO:
     """The PPO model of a training config (also the one `imitate` fits, so its policy.zip warm-starts `train`)."""
     policy_kwargs = {"features_extractor_kwargs": {"encoder": cfg.encoder, "critic_input": cfg.critic_input,
                                                    "obstacle_context": cfg.obstacle_context, "hidden": cfg.hidden},
-                     "bounded_mean": cfg.bounded_mean}
+                     "bounded_mean": cfg.bounded_mean and cfg.action_space == "continuous"}
     if cfg.action_space == "continuous":
         policy_kwargs["log_std_init"] = cfg.log_std_init
     else:
@@ -108,8 +108,8 @@ def train(cfg: TrainConfig, out: str | Path, resume: bool = False, progress: boo
         cfg = _resumed_config(run, cfg)
     scenario = load_scenario(cfg.scenario)  # fails early on an unknown scenario
     reward_fn = load_reward_fn(cfg.reward)
-    if cfg.init_from and not resume:
-        load_policy(cfg.init_from)  # a missing or corrupt policy is refused before the run directory is touched
+    if cfg.init_from and not resume:  # a missing, corrupt or mismatched policy is refused before `out` is touched
+        _require_same_action_head(load_policy(cfg.init_from), cfg)
     try:
         run.mkdir(parents=True, exist_ok=True)
     except OSError as err:  # e.g. --out under a regular file
@@ -119,6 +119,15 @@ def train(cfg: TrainConfig, out: str | Path, resume: bool = False, progress: boo
         if resume:
             _require_steps_left(run, cfg)
         return _train(cfg, run, scenario, reward_fn, resume, progress)
+
+
+def _require_same_action_head(init: PPO, cfg: TrainConfig) -> None:
+    """A warm start copies the action head as it is: with the tanh added or removed it would act differently."""
+    bounded = cfg.bounded_mean and cfg.action_space == "continuous"
+    if getattr(init.policy, "bounded_mean", False) != bounded:
+        setting = "true" if init.policy.bounded_mean else "false"
+        raise TrainError(f"--init-from {cfg.init_from}: that policy was trained with bounded_mean={setting}; "
+                         f"give --set bounded_mean={setting} to continue it")
 
 
 def _resumed_config(run: Path, cfg: TrainConfig) -> TrainConfig:
