@@ -132,3 +132,17 @@ def test_shipped_reward_drives_the_task(rewards, name):
         r, comps, *_ = task.step(rng.uniform(-1, 1, (2, 3, 2)))
         assert r.shape == (2, 3) and np.isfinite(r).all()
     assert list(comps) == rewards[name].component_names
+
+
+EVERY_SHIPPED_FILE = sorted(p.relative_to(REWARDS).parent.as_posix() for p in REWARDS.rglob("reward.py"))
+
+
+@pytest.mark.parametrize("name", EVERY_SHIPPED_FILE)
+def test_every_shipped_reward_file_loads_and_gives_one_finite_reward_per_agent(name):
+    """All reward.py files under rewards/, the tuning runs' versions included: each passes the loader's
+    checks and the sandbox, and returns one finite reward per agent with components that sum to it."""
+    fn = ra.load_reward(REWARDS / name)
+    for seed in (0, 11):
+        r, comps = fn(sample_reward_obs(3, seed))
+        assert np.shape(r) == (3,) and np.all(np.isfinite(r)), name
+        np.testing.assert_allclose(r, sum(comps.values()), err_msg=name)
