@@ -99,6 +99,11 @@ class TrainConfig(BaseModel):
     curriculum_steps: int = Field(500_000, gt=0, description="env steps by which the last level is reached whatever "
                                   "the success (a linear ramp that bounds the gated one from below)")
 
+    @property
+    def tanh_mean(self) -> bool:
+        """Whether the policy bounds its mean: `bounded_mean` where it applies (the grid has no mean)."""
+        return self.bounded_mean and self.action_space == "continuous"
+
     @field_validator("reward")
     @classmethod
     def _shipped_reward(cls, v: str) -> str:

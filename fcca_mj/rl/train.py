@@ -83,7 +83,7 @@ def build_model(cfg: TrainConfig, env) -> PPO:
     """The PPO model of a training config (also the one `imitate` fits, so its policy.zip warm-starts `train`)."""
     policy_kwargs = {"features_extractor_kwargs": {"encoder": cfg.encoder, "critic_input": cfg.critic_input,
                                                    "obstacle_context": cfg.obstacle_context, "hidden": cfg.hidden},
-                     "bounded_mean": cfg.bounded_mean and cfg.action_space == "continuous"}
+                     "bounded_mean": cfg.tanh_mean}
     if cfg.action_space == "continuous":
         policy_kwargs["log_std_init"] = cfg.log_std_init
     else:
@@ -123,8 +123,7 @@ def train(cfg: TrainConfig, out: str | Path, resume: bool = False, progress: boo
 
 def _require_same_action_head(init: PPO, cfg: TrainConfig) -> None:
     """A warm start copies the action head as it is: with the tanh added or removed it would act differently."""
-    bounded = cfg.bounded_mean and cfg.action_space == "continuous"
-    if getattr(init.policy, "bounded_mean", False) != bounded:
+    if getattr(init.policy, "bounded_mean", False) != cfg.tanh_mean:
         setting = "true" if init.policy.bounded_mean else "false"
         raise TrainError(f"--init-from {cfg.init_from}: that policy was trained with bounded_mean={setting}; "
                          f"give --set bounded_mean={setting} to continue it")
