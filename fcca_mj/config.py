@@ -42,7 +42,11 @@ class TrainConfig(BaseModel):
                             "n_steps x 3 robots)")
     n_epochs: int = Field(5, gt=0, description="PPO epochs per update (the paper used 15: three times the compute "
                           "per step, and no faster learning measured here)")
-    learning_rate: float = Field(5e-4, gt=0, description="Adam learning rate")
+    learning_rate: float = Field(5e-4, gt=0, description="Adam learning rate (at the start, if final_learning_rate "
+                                 "is set)")
+    final_learning_rate: float | None = Field(None, ge=0, description="anneal the learning rate linearly to this "
+                                              "value at total_steps, as MAPPO does (default: none, constant; a "
+                                              "--resume with a larger --total-steps stretches the ramp to it)")
     gamma: float = Field(0.99, gt=0, le=1, description="discount factor")
     gae_lambda: float = Field(0.95, gt=0, le=1, description="GAE lambda")
     clip_range: float = Field(0.2, gt=0, description="PPO clip range")

@@ -135,7 +135,7 @@ def test_killed_run_resumes_from_its_checkpoint(tmp_path):
     args = ["train", "--reward", str(REWARDS / "goal_only"), "--scenario", "open", "--total-steps", "12000",
             "--n-envs", "4", "--out", str(out), "--quiet", "--set", "n_steps=64", "--set", "batch_size=256",
             "--set", "n_epochs=2", "--set", "eval_every=2000", "--set", "eval_episodes=4",
-            "--set", "final_eval_episodes=8"]
+            "--set", "final_eval_episodes=8", "--set", "final_learning_rate=0"]
     proc = subprocess.Popen([sys.executable, "-m", "fcca_mj.cli", *args], stdout=subprocess.DEVNULL,
                             stderr=subprocess.DEVNULL)
     state = out / "checkpoints" / "state.json"
@@ -156,7 +156,9 @@ def test_killed_run_resumes_from_its_checkpoint(tmp_path):
     log = (out / "train_log.csv").read_text().splitlines()
     steps = [int(line.split(",")[0]) for line in log[1:]]
     assert steps == sorted(steps) and steps[0] <= done_before < steps[-1]  # the log continued, not restarted
-    load_policy(out)
+    # the learning rate went on down its ramp after the resume: at the end it is almost 0, not the start's
+    final_lr = load_policy(out).policy.optimizer.param_groups[0]["lr"]
+    assert 0 <= final_lr < 0.05 * make_config().learning_rate, final_lr
     again = _cli("train", *args[1:], "--resume")  # nothing left to train: a clear error, the run untouched
     assert again.returncode != 0 and "larger --total-steps" in again.stderr, again.stderr[-2000:]
     assert json.loads((out / "status.json").read_text()) == status

@@ -20,6 +20,7 @@ import torch
 from stable_baselines3 import PPO
 from stable_baselines3.common.callbacks import CallbackList
 from stable_baselines3.common.vec_env import VecNormalize
+from stable_baselines3.common.utils import LinearSchedule
 
 from fcca_mj import shipped
 from fcca_mj.config import TrainConfig, TrainError, make_config  # noqa: F401 (make_config: re-exported)
@@ -88,7 +89,10 @@ def build_model(cfg: TrainConfig, env) -> PPO:
         policy_kwargs["log_std_init"] = cfg.log_std_init
     else:
         policy_kwargs["stop_radius"] = load_scenario(cfg.scenario).goal_tolerance
-    return PPO(CTDEPolicy, env, learning_rate=cfg.learning_rate, n_steps=cfg.n_steps,
+    # SB3 calls the schedule with the share of the budget still to train (1 -> 0)
+    learning_rate = (cfg.learning_rate if cfg.final_learning_rate is None
+                     else LinearSchedule(cfg.learning_rate, cfg.final_learning_rate, end_fraction=1.0))
+    return PPO(CTDEPolicy, env, learning_rate=learning_rate, n_steps=cfg.n_steps,
                batch_size=cfg.batch_size, n_epochs=cfg.n_epochs, gamma=cfg.gamma, gae_lambda=cfg.gae_lambda,
                clip_range=cfg.clip_range, ent_coef=cfg.ent_coef, max_grad_norm=cfg.max_grad_norm,
                target_kl=cfg.target_kl, policy_kwargs=policy_kwargs,
