@@ -67,7 +67,7 @@ def main() -> None:
     ap.add_argument("--out", default=None)
     args = ap.parse_args()
     cfg = make_config(**_parse_sets(args.set))
-    torch.set_num_threads(cfg.torch_threads)
+    torch.set_num_threads(cfg.threads)
 
     vec = FCCAVecEnv(load_scenario(cfg.scenario), cfg.tier, n_envs=cfg.n_envs, reward_fn=load_reward(cfg.reward),
                      seed=cfg.seed, team_reward=cfg.team_reward, end_on_collision=cfg.end_on_collision,
@@ -89,7 +89,8 @@ def main() -> None:
         "wall_s": wall,
         "targets": TARGETS,
         "settings": {k: getattr(cfg, k) for k in ("encoder", "hidden", "n_envs", "n_steps", "batch_size", "n_epochs",
-                                                 "torch_threads", "scenario", "reward") if hasattr(cfg, k)},
+                                                 "scenario", "reward") if hasattr(cfg, k)}
+        | {"torch_threads": cfg.threads},
         "torch": torch.__version__,
         "numpy": np.__version__,
     }

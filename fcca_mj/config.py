@@ -9,6 +9,7 @@ re-export their config, so `from fcca_mj.rl.train import TrainConfig` works too.
 
 from __future__ import annotations
 
+import os
 import re
 from typing import Literal
 
@@ -20,6 +21,14 @@ DEFAULT_REWARD = "human"
 TIER_DESCRIPTION = ("simulation tier; planar: the rigid-body model policies train and are scored on; wheeled: "
                     "240 Hz Mecanum wheels and contacts, slower (docs/tiers.md)")
 SCENARIO_DESCRIPTION = "open | simple | complex | dense | a .toml/.yaml file"
+
+
+def usable_cores() -> int:
+    """CPU cores this process may run on (its affinity mask where the OS has one)."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # macOS, Windows
+        return os.cpu_count() or 1
 
 
 # --- training ----------------------------------------------------------------------------------------------
@@ -88,7 +97,9 @@ class TrainConfig(BaseModel):
     freeze_actor_steps: int = Field(0, ge=0, description="env steps during which only the critic learns: after a "
                                     "warm start (e.g. behaviour cloning) a fresh critic's noisy advantages would "
                                     "otherwise undo the copied actor")
-    torch_threads: int = Field(1, gt=0, description="torch CPU threads of the training process")
+    torch_threads: int | None = Field(None, gt=0, description="torch CPU threads of the training process "
+                                      "(default: 2, or 1 on a one-core machine; give 1 to each of several "
+                                      "trainings that share the cores, as `tune` does for parallel candidates)")
     action_space: Literal["continuous", "discrete"] = Field(
         "continuous", description="'continuous': a velocity in the unit box; 'discrete': the paper's 18 headings x "
         "5 speeds (0.2-1.0 of max speed, no standing still away from the goal; a robot inside the goal tolerance "
@@ -102,6 +113,11 @@ class TrainConfig(BaseModel):
     curriculum_window: int = Field(100, gt=0, description="training episodes that judge a curriculum level")
     curriculum_steps: int = Field(500_000, gt=0, description="env steps by which the last level is reached whatever "
                                   "the success (a linear ramp that bounds the gated one from below)")
+
+    @property
+    def threads(self) -> int:
+        """The torch threads to use: `torch_threads`, or 2 where the machine has them (more were not measured)."""
+        return self.torch_threads or min(2, usable_cores())
 
     @property
     def tanh_mean(self) -> bool:

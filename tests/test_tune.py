@@ -13,6 +13,7 @@ import pytest
 import fcca_mj.design.tune as tune_mod
 from fake_llm_server import FakeLLMServer, reply
 from fcca_mj import cli
+from fcca_mj.config import usable_cores
 from fcca_mj.design.tune import (TuneError, choose, load_run, make_tune_config, resume_config, selection_key,
                                  selection_reason, success_interval, tune)
 from fcca_mj.task.metrics import validate_report
@@ -78,6 +79,9 @@ def test_cli_tune_and_report(tmp_path, capsys):
     # warm start from the chosen policy of iteration 0 (transferred from simple to complex)
     rec1 = json.loads((run_dir / "iter_1/iteration.json").read_text())
     assert rec1["transfer"]["from"].endswith(f"iter_0/cand_{run['chosen'][0]['candidate']}/policy.zip")
+    # two candidates trained at once: each had its share of the cores as torch threads
+    configs = [json.loads(p.read_text()) for p in runs.glob("demo/**/config.json")]
+    assert len(configs) == 4 and {c["torch_threads"] for c in configs} == {max(1, usable_cores() // 2)}
     # resuming a finished run trains nothing and keeps the iteration count
     assert cli.main(["tune", "--resume", str(run_dir)]) == 0
     assert "(done before)" in capsys.readouterr().out

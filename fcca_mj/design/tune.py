@@ -53,7 +53,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from fcca_mj import shipped
-from fcca_mj.config import TuneConfig, TuneError, make_tune_config
+from fcca_mj.config import TuneConfig, TuneError, make_tune_config, usable_cores
 from fcca_mj.design.tune_store import (cand_dir, completed_iteration, is_complete, iter_dir, move_aside, read_json,
                                        staging_dir, write_text_atomic)
 from fcca_mj.rl.evaluate import policy_actor, write_json_atomic
@@ -269,13 +269,18 @@ def require_ray():
     return ray
 
 
+def parallel_candidates(cfg: TuneConfig) -> int:
+    """How many candidates train at once (Ray: all of them, one CPU each)."""
+    return cfg.candidates if cfg.backend == "ray" else min(cfg.candidates, cfg.workers or os.cpu_count() or 1)
+
+
 class CandidateRunner:
     """Runs candidate jobs: in this process (one worker), in local spawn processes (one pool kept for the
     whole run, max_workers = min(K, workers)), or as Ray tasks (one CPU each)."""
 
     def __init__(self, cfg: TuneConfig):
         self.backend = cfg.backend
-        self.workers = min(cfg.candidates, cfg.workers or os.cpu_count() or 1)
+        self.workers = parallel_candidates(cfg)
         self.pool: ProcessPoolExecutor | None = None
 
     def run(self, jobs: list[dict]) -> list[dict]:
@@ -671,7 +676,11 @@ def plan_iteration(run: TuneRun, k: int, records: list[dict]) -> IterationPlan:
     base = next((r for r in reversed(records) if r["chosen"] is not None), None)
     warm, init_from, transfer = warm_start(run, k, base, train_scenario)
     # a warm-started candidate already drives to the goal: it trains on the full scenario at once
-    train_kwargs = {"final_eval_episodes": cfg.eval_episodes, **({"curriculum": "none"} if init_from else {}),
+    # candidates that train at once share the cores: the torch threads of each are its share of them
+    n_cand = 1 if (k == 0 and cfg.start_reward) else cfg.candidates
+    threads = 1 if cfg.backend == "ray" else max(1, usable_cores() // min(n_cand, parallel_candidates(cfg)))
+    train_kwargs = {"final_eval_episodes": cfg.eval_episodes, "torch_threads": threads,
+                    **({"curriculum": "none"} if init_from else {}),
                     **cfg.train_overrides,
                     **(cfg.warm_train_overrides if warm else {}), "scenario": train_scenario,
                     "tier": cfg.tier, "total_steps": cfg.total_steps,
@@ -679,7 +688,7 @@ def plan_iteration(run: TuneRun, k: int, records: list[dict]) -> IterationPlan:
     return IterationPlan(k=k, phase=phase, scenario_name=scenario_name, scenario=run.scenarios[scenario_name],
                          train_scenario=train_scenario,
                          base=base, warm=warm, init_from=init_from, transfer=transfer,
-                         n_cand=1 if (k == 0 and cfg.start_reward) else cfg.candidates,
+                         n_cand=n_cand,
                          train_kwargs=train_kwargs, team_reward=make_config(**train_kwargs).team_reward)
 
 

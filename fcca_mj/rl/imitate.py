@@ -82,7 +82,7 @@ def imitate(cfg: TrainConfig, out: str | Path, controller: str = "orca-f", margi
     if (run / "policy.zip").exists():
         raise FileExistsError(f"{run} already holds a policy; choose another --out")
     scenario = load_scenario(cfg.scenario)
-    torch.set_num_threads(cfg.torch_threads)
+    torch.set_num_threads(cfg.threads)
     torch.manual_seed(cfg.seed)
     kwargs = {"safety_margin": margin} if controller == "orca-f" else {}
     teacher = make_controller(controller, **kwargs)

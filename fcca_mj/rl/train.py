@@ -157,7 +157,7 @@ def _require_steps_left(run: Path, cfg: TrainConfig) -> None:
 
 def _train(cfg: TrainConfig, run: Path, scenario, reward_fn, resume: bool, progress: bool) -> dict:
     write_json_atomic(run / "config.json", cfg.model_dump())
-    torch.set_num_threads(cfg.torch_threads)
+    torch.set_num_threads(cfg.threads)
 
     vec = FCCAVecEnv(scenario, cfg.tier, n_envs=cfg.n_envs, reward_fn=reward_fn, seed=cfg.seed,
                      team_reward=cfg.team_reward, end_on_collision=cfg.end_on_collision, action_kind=cfg.action_space,
