@@ -197,7 +197,7 @@ class TuneConfig(BaseModel):
     seed: int = Field(0, description="training seed of iteration k is seed + k; evaluation seed is seed")
     eval_episodes: int = Field(20, gt=0, description="evaluation episodes per candidate")
     backend: Literal["local", "ray"] = Field("local", description="local processes or a Ray cluster")
-    workers: int | None = Field(None, gt=0, description="parallel candidates (local; default: CPU count)")
+    workers: int | None = Field(None, gt=0, description="parallel candidates (local; default: the usable CPU cores)")
     runs_root: str | None = Field(None, description="training run dirs (default: $FCCA_RUNS_DIR or runs/train)")
     train_overrides: dict = Field(default_factory=dict, description="extra TrainConfig fields (n_envs, ...)")
     warm_train_overrides: dict = Field(

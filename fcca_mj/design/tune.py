@@ -271,7 +271,7 @@ def require_ray():
 
 def parallel_candidates(cfg: TuneConfig) -> int:
     """How many candidates train at once (Ray: all of them, one CPU each)."""
-    return cfg.candidates if cfg.backend == "ray" else min(cfg.candidates, cfg.workers or os.cpu_count() or 1)
+    return cfg.candidates if cfg.backend == "ray" else min(cfg.candidates, cfg.workers or usable_cores())
 
 
 class CandidateRunner:

@@ -127,7 +127,7 @@ def train(cfg: TrainConfig, out: str | Path, resume: bool = False, progress: boo
 
 def _require_same_action_head(init: PPO, cfg: TrainConfig) -> None:
     """A warm start copies the action head as it is: with the tanh added or removed it would act differently."""
-    if getattr(init.policy, "bounded_mean", False) != cfg.tanh_mean:
+    if init.policy.bounded_mean != cfg.tanh_mean:  # CTDEPolicy always sets it, old policy files included
         setting = "true" if init.policy.bounded_mean else "false"
         raise TrainError(f"--init-from {cfg.init_from}: that policy was trained with bounded_mean={setting}; "
                          f"give --set bounded_mean={setting} to continue it")
