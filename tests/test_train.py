@@ -168,8 +168,11 @@ def test_plateau_rule():
     rule = PlateauRule(patience=3, min_delta=0.01, loss_tolerance=0.1)
     improving = [rule.update(s, -0.01) for s in (0.1, 0.2, 0.3, 0.4, 0.5, 0.6)]
     assert not any(improving)
-    flat = [rule.update(0.6, -0.01) for _ in range(3)]
-    assert flat[-1] is True
+    flat = [rule.update(0.6, -0.01) for _ in range(5)]
+    assert not any(flat[:-1]) and flat[-1] is True  # stops once a whole window holds no gain over the one before
+    # one lucky evaluation early is not the bar: a run still climbing past it in the mean goes on
+    lucky = PlateauRule(3, 0.01, 0.1)
+    assert not any(lucky.update(s, -0.01) for s in (0.5, 0.9, 0.5, 0.6, 0.65, 0.7, 0.72, 0.75, 0.8, 0.82))
     moving_loss = PlateauRule(3, 0.01, 0.1)
     assert not any(moving_loss.update(0.5, -0.01 * (1 + i)) for i in range(8))
     # a run that has never succeeded is waiting, not converged: flat loss and 0 % never stop it

@@ -264,9 +264,12 @@ class KeepBest(AfterEvaluation):
 class PlateauRule:
     """'Train until the loss converges': stop once evaluation success and policy loss have both plateaued.
 
-    Plateau: over the last `patience` evaluations, success never beat the best before them by more
-    than `min_delta`, and the mean policy loss of that window moved less than `loss_tolerance` (relative)
-    from the window before it. A run without any successful evaluation yet never stops here: from
+    Plateau: the mean success of the last `patience` evaluations beat the mean of the `patience` before
+    them by no more than `min_delta`, and the mean policy loss of the last window moved less than
+    `loss_tolerance` (relative) from the window before it. Means of equal windows, not the best
+    evaluation so far: an evaluation of 20 episodes varies by about 8 points, so the best of many is a
+    lucky draw that later windows rarely beat, and a rule against it stopped runs that were still
+    improving. A run without any successful evaluation yet never stops here: from
     scratch, a policy can hold the triangle and wait (flat loss, 0 % success) for a long time before
     its first success. The step budget stays the hard bound.
     """
@@ -282,8 +285,7 @@ class PlateauRule:
         p = self.patience
         if len(self.success) < 2 * p or max(self.success) <= 0:  # a run that never succeeded has not converged
             return False
-        before, window = self.success[:-p], self.success[-p:]
-        no_gain = max(window) <= max(before) + self.min_delta
+        no_gain = np.mean(self.success[-p:]) <= np.mean(self.success[-2 * p:-p]) + self.min_delta
         old, new = np.mean(self.loss[-2 * p:-p]), np.mean(self.loss[-p:])
         flat = abs(new - old) <= self.loss_tolerance * max(abs(old), 1e-8)
         return bool(no_gain and flat)
