@@ -181,6 +181,27 @@ def test_plateau_rule():
     assert not waiting.update(0.05, -0.01)  # its first success starts the count
 
 
+
+def test_plateau_replay_stops_a_logged_run_where_the_rule_does(tmp_path, monkeypatch):
+    """benchmarks/plateau_replay.py feeds a run's logged evaluations to the rule, after its curriculum."""
+    import csv
+    import importlib
+    from pathlib import Path
+
+    monkeypatch.syspath_prepend(str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    replay = importlib.import_module("plateau_replay").replay
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "config.json").write_text(json.dumps(make_config(patience=3).model_dump()))
+    success = [0.9, 0.9, 0.9, 0.9, 0.9, 0.9] + [0.1, 0.2, 0.3, 0.4, 0.5, 0.6] + [0.6] * 5
+    with open(run / "train_log.csv", "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["env_steps", "eval_success", "policy_loss", "curriculum_level"])
+        for i, s in enumerate(success):  # a flat start at curriculum level 9 of 10 does not count
+            w.writerow([1000 * (i + 1), s, -0.01, 9 if i < 6 else 10])
+    assert replay(run) == 17000  # the fifth 0.6 on the full scenario, as in test_plateau_rule
+    assert replay(run, patience=6) is None
+
 def test_curriculum_moves_on_when_the_level_is_passed_and_never_lags_the_ramp():
     from fcca_mj.rl.callbacks import Curriculum
     from fcca_mj.task.env import FCCAVecEnv

@@ -1,0 +1,58 @@
+"""Where today's plateau rule would have stopped logged training runs.
+
+    python benchmarks/plateau_replay.py runs/M3_s0 runs/M3_s1 ... [--patience 6]
+
+The stopping rule only ends a run; it never changes what PPO does before that. So feeding a run's
+logged in-training evaluations (train_log.csv: eval_success, policy_loss, curriculum_level) to
+`fcca_mj.rl.callbacks.PlateauRule` in order says exactly where the rule would have stopped it, with
+the run's own rule settings (config.json) unless given here. Prints one line per run: the steps it
+trained, why it stopped (status.json), and where the rule stops it ("-": not before the run's end).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+from pathlib import Path
+
+from fcca_mj.rl.callbacks import PlateauRule
+from fcca_mj.task.fcca_task import DISTANCE_LEVELS
+from fcca_mj.task.scenario import load_scenario
+
+
+def last_level(cfg: dict) -> int:
+    """The curriculum level at which the rule starts to judge (the full scenario)."""
+    kind = cfg.get("curriculum", "none")
+    if kind == "distance":
+        return DISTANCE_LEVELS
+    return load_scenario(cfg["scenario"]).n_obstacles if kind == "obstacles" else 0
+
+
+def replay(run: Path, patience: int | None = None) -> int | None:
+    """Env steps of the evaluation at which the rule stops `run`, or None if it never does."""
+    cfg = json.loads((run / "config.json").read_text())
+    rule = PlateauRule(patience or cfg["patience"], cfg["min_delta"], cfg["loss_tolerance"])
+    full = last_level(cfg)
+    for row in csv.DictReader(open(run / "train_log.csv")):
+        if row["eval_success"] in ("", None) or int(row["curriculum_level"]) < full:
+            continue
+        if rule.update(float(row["eval_success"]), float(row["policy_loss"])):
+            return int(row["env_steps"])
+    return None
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("runs", nargs="+", type=Path, help="training run directories")
+    ap.add_argument("--patience", type=int, default=None, help="override the runs' patience")
+    args = ap.parse_args(argv)
+    for run in args.runs:
+        status = json.loads((run / "status.json").read_text())
+        stop = replay(run, args.patience)
+        print(f"{run}: trained {status['env_steps']} steps ({status.get('stop_reason', status['state'])}); "
+              f"this rule stops it at {stop if stop is not None else '-'}")
+
+
+if __name__ == "__main__":
+    main()
