@@ -5,7 +5,8 @@
 The stopping rule only ends a run; it never changes what PPO does before that. So feeding a run's
 logged in-training evaluations (train_log.csv: eval_success, policy_loss, curriculum_level) to
 `fcca_mj.rl.callbacks.PlateauRule` in order says exactly where the rule would have stopped it, with
-the run's own rule settings (config.json) unless given here. Prints one line per run: the steps it
+the run's own rule settings (config.json; a run trained without the rule gets the tuning loop's
+patience) unless given here. Prints one line per run: the steps it
 trained, why it stopped (status.json), and where the rule stops it ("-": not before the run's end).
 """
 
@@ -16,6 +17,7 @@ import csv
 import json
 from pathlib import Path
 
+from fcca_mj.design.tune import CANDIDATE_PATIENCE
 from fcca_mj.rl.callbacks import PlateauRule
 from fcca_mj.task.fcca_task import DISTANCE_LEVELS
 from fcca_mj.task.scenario import load_scenario
@@ -32,7 +34,7 @@ def last_level(cfg: dict) -> int:
 def replay(run: Path, patience: int | None = None) -> int | None:
     """Env steps of the evaluation at which the rule stops `run`, or None if it never does."""
     cfg = json.loads((run / "config.json").read_text())
-    rule = PlateauRule(patience or cfg["patience"], cfg["min_delta"], cfg["loss_tolerance"])
+    rule = PlateauRule(patience or cfg["patience"] or CANDIDATE_PATIENCE, cfg["min_delta"], cfg["loss_tolerance"])
     full = last_level(cfg)
     for row in csv.DictReader(open(run / "train_log.csv")):
         if row["eval_success"] in ("", None) or int(row["curriculum_level"]) < full:

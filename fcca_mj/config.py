@@ -41,11 +41,11 @@ class TrainConfig(BaseModel):
                         description="reward directory, reward.py or a shipped reward's name, e.g. rewards/goal_only")
     scenario: str = Field("complex", description=SCENARIO_DESCRIPTION)
     tier: Literal["planar", "wheeled"] = Field("planar", description=TIER_DESCRIPTION)
-    total_steps: int = Field(2_000_000, gt=0, description="hard budget in environment (team) steps; PPO collects "
+    total_steps: int = Field(3_000_000, gt=0, description="hard budget in environment (team) steps; PPO collects "
                              "whole rollouts, so it is rounded up to a multiple of n_steps x n_envs")
     seed: int = Field(0, description="seed of PPO and the training environments; evaluations during and after "
                       "training play this evaluation seed's fixed episodes")
-    n_envs: int = Field(16, gt=0, description="environments stepped together")
+    n_envs: int = Field(32, gt=0, description="environments stepped together")
     n_steps: int = Field(128, gt=0, description="rollout length per env slot")
     batch_size: int = Field(1024, gt=0, description="PPO minibatch, in agent samples (a rollout holds n_envs x "
                             "n_steps x 3 robots)")
@@ -85,7 +85,10 @@ class TrainConfig(BaseModel):
                                  "every step it stays there (evaluation always ends at success)")
     eval_every: int = Field(50_000, gt=0, description="environment steps between evaluations")
     eval_episodes: int = Field(20, gt=0, description="episodes of each evaluation during training")
-    patience: int = Field(6, gt=0, description="evaluations without progress before stopping")
+    patience: int | None = Field(None, gt=0, description="the plateau stopping rule: stop once the mean "
+                                 "success of the last `patience` evaluations is no more than min_delta above "
+                                 "the `patience` before, and the policy loss is flat (default: off, the step "
+                                 "budget ends the run)")
     min_delta: float = Field(0.01, ge=0, description="eval success gain that counts as progress")
     loss_tolerance: float = Field(0.1, ge=0, description="relative policy-loss change that counts as converged")
     final_eval_episodes: int = Field(100, gt=0, description="episodes of the evaluation after training (eval.json)")

@@ -179,6 +179,8 @@ def test_plateau_rule():
     waiting = PlateauRule(3, 0.01, 0.1)
     assert not any(waiting.update(0.0, -0.01) for _ in range(20))
     assert not waiting.update(0.05, -0.01)  # its first success starts the count
+    off = PlateauRule(None, 0.01, 0.1)  # `fcca-mj train`'s default: the budget ends the run
+    assert not any(off.update(0.6, -0.01) for _ in range(30))
 
 
 

@@ -79,6 +79,10 @@ ITERATION_SCHEMA = "fcca-mj/tune-iteration/v1"
 # run products go under runs/ in the current directory, never into the package or the source tree
 DEFAULT_ROOT = Path("runs") / "tune"
 DEFAULT_RUNS_ROOT = Path("runs") / "train"
+# a loop trains many candidates: the plateau rule ends those that stopped improving. `fcca-mj train` leaves
+# it off, because its 20-episode evaluations cannot tell a run's slow late gains from noise
+# (train_overrides can set patience here too)
+CANDIDATE_PATIENCE = 6
 
 
 def rewards_root(root: str | Path | None = None) -> Path:
@@ -680,6 +684,7 @@ def plan_iteration(run: TuneRun, k: int, records: list[dict]) -> IterationPlan:
     n_cand = 1 if (k == 0 and cfg.start_reward) else cfg.candidates
     threads = 1 if cfg.backend == "ray" else max(1, usable_cores() // min(n_cand, parallel_candidates(cfg)))
     train_kwargs = {"final_eval_episodes": cfg.eval_episodes, "torch_threads": threads,
+                    "patience": CANDIDATE_PATIENCE,
                     **({"curriculum": "none"} if init_from else {}),
                     **cfg.train_overrides,
                     **(cfg.warm_train_overrides if warm else {}), "scenario": train_scenario,
