@@ -183,7 +183,6 @@ def test_plateau_rule():
     assert not any(off.update(0.6, -0.01) for _ in range(30))
 
 
-
 def test_plateau_replay_stops_a_logged_run_where_the_rule_does(tmp_path, monkeypatch):
     """benchmarks/plateau_replay.py feeds a run's logged evaluations to the rule, after its curriculum."""
     import csv
@@ -203,6 +202,7 @@ def test_plateau_replay_stops_a_logged_run_where_the_rule_does(tmp_path, monkeyp
             w.writerow([1000 * (i + 1), s, -0.01, 9 if i < 6 else 10])
     assert replay(run) == 17000  # the fifth 0.6 on the full scenario, as in test_plateau_rule
     assert replay(run, patience=6) is None
+
 
 def test_curriculum_moves_on_when_the_level_is_passed_and_never_lags_the_ramp():
     from fcca_mj.rl.callbacks import Curriculum

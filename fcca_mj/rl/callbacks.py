@@ -275,7 +275,7 @@ class PlateauRule:
     """
 
     def __init__(self, patience: int | None, min_delta: float, loss_tolerance: float):
-        self.patience, self.min_delta, self.loss_tolerance = patience, min_delta, loss_tolerance  # None: never stop
+        self.patience, self.min_delta, self.loss_tolerance = patience, min_delta, loss_tolerance
         self.success: list[float] = []
         self.loss: list[float] = []
 
@@ -283,7 +283,9 @@ class PlateauRule:
         self.success.append(success)
         self.loss.append(policy_loss)
         p = self.patience
-        if p is None or len(self.success) < 2 * p or max(self.success) <= 0:  # a run that never succeeded has not converged
+        if p is None:  # the rule is off
+            return False
+        if len(self.success) < 2 * p or max(self.success) <= 0:  # a run that never succeeded has not converged
             return False
         no_gain = np.mean(self.success[-p:]) <= np.mean(self.success[-2 * p:-p]) + self.min_delta
         old, new = np.mean(self.loss[-2 * p:-p]), np.mean(self.loss[-p:])
