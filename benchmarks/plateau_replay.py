@@ -19,23 +19,15 @@ from pathlib import Path
 
 from fcca_mj.design.tune import CANDIDATE_PATIENCE
 from fcca_mj.rl.callbacks import PlateauRule
-from fcca_mj.task.fcca_task import DISTANCE_LEVELS
+from fcca_mj.task.fcca_task import curriculum_levels
 from fcca_mj.task.scenario import load_scenario
-
-
-def last_level(cfg: dict) -> int:
-    """The curriculum level at which the rule starts to judge (the full scenario)."""
-    kind = cfg.get("curriculum", "none")
-    if kind == "distance":
-        return DISTANCE_LEVELS
-    return load_scenario(cfg["scenario"]).n_obstacles if kind == "obstacles" else 0
 
 
 def replay(run: Path, patience: int | None = None) -> int | None:
     """Env steps of the evaluation at which the rule stops `run`, or None if it never does."""
     cfg = json.loads((run / "config.json").read_text())
     rule = PlateauRule(patience or cfg["patience"] or CANDIDATE_PATIENCE, cfg["min_delta"], cfg["loss_tolerance"])
-    full = last_level(cfg)
+    full = curriculum_levels(cfg.get("curriculum", "none"), load_scenario(cfg["scenario"]).n_obstacles)
     for row in csv.DictReader(open(run / "train_log.csv")):
         if row["eval_success"] in ("", None) or int(row["curriculum_level"]) < full:
             continue

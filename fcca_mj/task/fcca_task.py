@@ -46,6 +46,11 @@ progress_reward.per_agent = True  # every agent's reward depends only on its own
 DISTANCE_LEVELS = 10  # the distance curriculum starts the team 0, 10 %, ..., 100 % of the way out
 
 
+def curriculum_levels(kind: str, n_obstacles: int) -> int:
+    """The last level of a curriculum ("none", "obstacles", "distance"): the full scenario."""
+    return {"none": 0, "obstacles": n_obstacles, "distance": DISTANCE_LEVELS}[kind]
+
+
 class RewardFailure(RuntimeError):
     """The reward function raised or returned something unusable; the run should end cleanly."""
 
@@ -193,7 +198,7 @@ class FCCATask:
     def set_curriculum(self, kind: str, level: int | None = None) -> None:
         """Choose the curriculum ("none", "obstacles", "distance") and its level (None: the first)."""
         self.curriculum = kind
-        self.levels = {"none": 0, "obstacles": self.m, "distance": DISTANCE_LEVELS}[kind]
+        self.levels = curriculum_levels(kind, self.m)
         self.level = 0 if level is None else min(level, self.levels)
 
     def _eased(self, ep: Episode) -> Episode:
