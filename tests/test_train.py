@@ -13,7 +13,7 @@ import pytest
 from fcca_mj import REWARDS
 from fcca_mj.rl.callbacks import PlateauRule
 from fcca_mj.rl.evaluate import policy_actor, run_episodes
-from fcca_mj.rl.train import TrainError, load_policy, make_config, train
+from fcca_mj.rl.train import TrainError, learning_rate, load_policy, make_config, train
 from fcca_mj.task.metrics import aggregate
 from fcca_mj.task.scenario import load_scenario
 
@@ -162,6 +162,17 @@ def test_killed_run_resumes_from_its_checkpoint(tmp_path):
     again = _cli("train", *args[1:], "--resume")  # nothing left to train: a clear error, the run untouched
     assert again.returncode != 0 and "larger --total-steps" in again.stderr, again.stderr[-2000:]
     assert json.loads((out / "status.json").read_text()) == status
+
+
+def test_the_learning_rate_holds_then_falls_to_the_final_rate_over_the_annealed_share():
+    cfg = make_config(total_steps=3_000_000, learning_rate=5e-4, final_learning_rate=1e-4, anneal_fraction=1 / 3)
+    rate = learning_rate(cfg)  # SB3 calls it with the share of the budget still to train
+    assert [round(rate(1 - t / 3e6), 12) for t in (0, 1e6, 2e6, 2.5e6, 3e6)] == [5e-4, 5e-4, 5e-4, 3e-4, 1e-4]
+    assert learning_rate(make_config()) == 5e-4  # no final rate: constant
+    whole = learning_rate(make_config(final_learning_rate=0))  # the default share: the whole run
+    assert [whole(p) for p in (1.0, 0.5, 0.0)] == [5e-4, 2.5e-4, 0.0]
+    with pytest.raises(TrainError, match="anneal_fraction needs final_learning_rate"):
+        make_config(anneal_fraction=0.5)
 
 
 def test_plateau_rule():

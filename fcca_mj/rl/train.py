@@ -20,7 +20,6 @@ import torch
 from stable_baselines3 import PPO
 from stable_baselines3.common.callbacks import CallbackList
 from stable_baselines3.common.vec_env import VecNormalize
-from stable_baselines3.common.utils import LinearSchedule
 
 from fcca_mj import shipped
 from fcca_mj.config import TrainConfig, TrainError, make_config  # noqa: F401 (make_config: re-exported)
@@ -66,6 +65,13 @@ def warm_start(model: PPO, path: str | Path) -> list[str]:
     return fresh
 
 
+def _loaded_objects(rate: float | AnnealedRate) -> dict:
+    """What PPO.load takes from us rather than from the file. The file's learning-rate schedule is a pickled
+    object; replacing it lets a file load whatever its schedule's class has become since (the optimizer's
+    current rate is restored from the file all the same)."""
+    return {"policy_class": CTDEPolicy, "learning_rate": rate, "lr_schedule": None}
+
+
 def load_policy(path: str | Path) -> PPO:
     """The PPO model saved at `path` (a run directory or a .zip); TrainError naming the file if it is
     missing or cannot be loaded (truncated, empty, not a policy)."""
@@ -73,11 +79,30 @@ def load_policy(path: str | Path) -> PPO:
     if not p.is_file():
         raise TrainError(f"policy {p} is not a file (give a run directory holding policy.zip, or the .zip file)")
     try:
-        return PPO.load(p, device="cpu", custom_objects={"policy_class": CTDEPolicy})
+        return PPO.load(p, device="cpu", custom_objects=_loaded_objects(0.0))
     except Exception as err:  # noqa: BLE001 - SB3 raises whatever zipfile, pickle or torch raise on bad bytes
         reason = str(err).splitlines()[0][:200] if str(err) else ""
         raise TrainError(f"policy {p} cannot be loaded ({type(err).__name__}{': ' + reason if reason else ''}); "
                          "give a policy.zip written by `fcca-mj train` or `imitate`") from None
+
+
+class AnnealedRate:
+    """An SB3 learning-rate schedule: `start`, then over the last share `fraction` of the budget linear to
+    `end`. SB3 calls it with the share of the budget still to train (1 -> 0)."""
+
+    def __init__(self, start: float, end: float, fraction: float):
+        self.start, self.end, self.fraction = start, end, fraction
+
+    def __call__(self, progress_remaining: float) -> float:
+        ramp = min(1.0, max(0.0, 1.0 - progress_remaining / self.fraction))
+        return self.start + (self.end - self.start) * ramp
+
+
+def learning_rate(cfg: TrainConfig) -> float | AnnealedRate:
+    """The config's learning rate: constant, or annealed to `final_learning_rate` over `anneal_fraction`."""
+    if cfg.final_learning_rate is None:
+        return cfg.learning_rate
+    return AnnealedRate(cfg.learning_rate, cfg.final_learning_rate, cfg.anneal_fraction)
 
 
 def build_model(cfg: TrainConfig, env) -> PPO:
@@ -89,10 +114,7 @@ def build_model(cfg: TrainConfig, env) -> PPO:
         policy_kwargs["log_std_init"] = cfg.log_std_init
     else:
         policy_kwargs["stop_radius"] = load_scenario(cfg.scenario).goal_tolerance
-    # SB3 calls the schedule with the share of the budget still to train (1 -> 0)
-    learning_rate = (cfg.learning_rate if cfg.final_learning_rate is None
-                     else LinearSchedule(cfg.learning_rate, cfg.final_learning_rate, end_fraction=1.0))
-    return PPO(CTDEPolicy, env, learning_rate=learning_rate, n_steps=cfg.n_steps,
+    return PPO(CTDEPolicy, env, learning_rate=learning_rate(cfg), n_steps=cfg.n_steps,
                batch_size=cfg.batch_size, n_epochs=cfg.n_epochs, gamma=cfg.gamma, gae_lambda=cfg.gae_lambda,
                clip_range=cfg.clip_range, ent_coef=cfg.ent_coef, max_grad_norm=cfg.max_grad_norm,
                target_kl=cfg.target_kl, policy_kwargs=policy_kwargs,
@@ -168,8 +190,9 @@ def _train(cfg: TrainConfig, run: Path, scenario, reward_fn, resume: bool, progr
         state = json.loads((run / "checkpoints" / "state.json").read_text())
         vec.task.set_curriculum(cfg.curriculum, state.get("curriculum_level", vec.task.levels))
         env = VecNormalize.load(str(run / "checkpoints" / "vecnormalize.pkl"), vec)
+        # the schedule comes from the config, not the checkpoint: a larger budget moves the ramp's end to it
         model = PPO.load(run / "checkpoints" / "policy.zip", env=env, device="cpu",
-                         custom_objects={"policy_class": CTDEPolicy})
+                         custom_objects=_loaded_objects(learning_rate(cfg)))
         start = state["env_steps"]
     else:
         model = build_model(cfg, VecNormalize(vec, norm_obs=False, norm_reward=True, gamma=cfg.gamma))
