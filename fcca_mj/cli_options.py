@@ -35,6 +35,8 @@ def shown_default(field: FieldInfo) -> str | None:
     value = field.default
     if isinstance(value, bool):
         return str(value).lower()  # as --set and JSON spell it
+    if isinstance(value, float):
+        return f"{value:g}"  # 1/3 as 0.333333
     # a file shipped with the package: by the name that finds it from any directory, not this install's path
     if isinstance(value, str) and Path(value).is_absolute() and Path(value).is_relative_to(DATA):
         return Path(value).relative_to(DATA).as_posix()

@@ -51,14 +51,15 @@ class TrainConfig(BaseModel):
                             "n_steps x 3 robots)")
     n_epochs: int = Field(5, gt=0, description="PPO epochs per update (the paper used 15: three times the compute "
                           "per step, and no faster learning measured here)")
-    learning_rate: float = Field(5e-4, gt=0, description="Adam learning rate (at the start, if final_learning_rate "
-                                 "is set)")
-    final_learning_rate: float | None = Field(None, ge=0, description="anneal the learning rate linearly to this "
-                                              "value at total_steps, as MAPPO does (default: none, constant; a "
-                                              "--resume with a larger --total-steps stretches the ramp to it)")
-    anneal_fraction: float = Field(1.0, gt=0, le=1, description="the last share of total_steps over which the "
-                                   "rate falls linearly to final_learning_rate; it is constant before (default 1: "
-                                   "the whole run)")
+    learning_rate: float = Field(5e-4, gt=0, description="Adam learning rate (until the annealing begins, if "
+                                 "final_learning_rate is set)")
+    final_learning_rate: float | None = Field(0.0, ge=0, description="the rate the learning rate anneals to, "
+                                              "linearly, over the last anneal_fraction of total_steps (--set "
+                                              "final_learning_rate=null: constant; a --resume with a larger --total-steps stretches the "
+                                              "ramp to it)")
+    anneal_fraction: float = Field(1 / 3, gt=0, le=1, description="the last share of total_steps over which the "
+                                   "rate anneals to final_learning_rate (1: the whole run, as MAPPO does); "
+                                   "constant before it")
     gamma: float = Field(0.99, gt=0, le=1, description="discount factor")
     gae_lambda: float = Field(0.95, gt=0, le=1, description="GAE lambda")
     clip_range: float = Field(0.2, gt=0, description="PPO clip range")
@@ -129,13 +130,6 @@ class TrainConfig(BaseModel):
     def tanh_mean(self) -> bool:
         """Whether the policy bounds its mean: `bounded_mean` where it applies (the grid has no mean)."""
         return self.bounded_mean and self.action_space == "continuous"
-
-    @field_validator("anneal_fraction")
-    @classmethod
-    def _anneal_needs_a_final_rate(cls, v: float, info: ValidationInfo) -> float:
-        if v != 1.0 and info.data.get("final_learning_rate") is None:
-            raise ValueError("anneal_fraction needs final_learning_rate, the rate the annealing ends at")
-        return v
 
     @field_validator("reward")
     @classmethod

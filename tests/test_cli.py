@@ -139,7 +139,9 @@ def _default_text(name: str, field) -> str | None:
     if name == "reward":  # the shipped copy, by the name that finds it from any directory
         assert field.default == str(REWARDS / "human")
         return "rewards/human"
-    return str(field.default).lower() if isinstance(field.default, bool) else str(field.default)
+    if isinstance(field.default, bool):
+        return str(field.default).lower()
+    return f"{field.default:g}" if isinstance(field.default, float) else str(field.default)  # 1/3: 0.333333
 
 
 @pytest.mark.parametrize("command", sorted(EXPOSED))

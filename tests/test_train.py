@@ -168,11 +168,9 @@ def test_the_learning_rate_holds_then_falls_to_the_final_rate_over_the_annealed_
     cfg = make_config(total_steps=3_000_000, learning_rate=5e-4, final_learning_rate=1e-4, anneal_fraction=1 / 3)
     rate = learning_rate(cfg)  # SB3 calls it with the share of the budget still to train
     assert [round(rate(1 - t / 3e6), 12) for t in (0, 1e6, 2e6, 2.5e6, 3e6)] == [5e-4, 5e-4, 5e-4, 3e-4, 1e-4]
-    assert learning_rate(make_config()) == 5e-4  # no final rate: constant
-    whole = learning_rate(make_config(final_learning_rate=0))  # the default share: the whole run
+    assert learning_rate(make_config(final_learning_rate=None)) == 5e-4  # no final rate: constant
+    whole = learning_rate(make_config(anneal_fraction=1))  # MAPPO's: over the whole run, to 0 by default
     assert [whole(p) for p in (1.0, 0.5, 0.0)] == [5e-4, 2.5e-4, 0.0]
-    with pytest.raises(TrainError, match="anneal_fraction needs final_learning_rate"):
-        make_config(anneal_fraction=0.5)
 
 
 def test_plateau_rule():
