@@ -55,8 +55,8 @@ class TrainConfig(BaseModel):
                                  "final_learning_rate is set)")
     final_learning_rate: float | None = Field(0.0, ge=0, description="the rate the learning rate anneals to, "
                                               "linearly, over the last anneal_fraction of total_steps (--set "
-                                              "final_learning_rate=null: constant; a --resume with a larger --total-steps stretches the "
-                                              "ramp to it)")
+                                              "final_learning_rate=null: constant; a --resume with a larger "
+                                              "--total-steps stretches the ramp to it)")
     anneal_fraction: float = Field(1 / 3, gt=0, le=1, description="the last share of total_steps over which the "
                                    "rate anneals to final_learning_rate (1: the whole run, as MAPPO does); "
                                    "constant before it")

@@ -173,6 +173,15 @@ def test_the_learning_rate_holds_then_falls_to_the_final_rate_over_the_annealed_
     assert [whole(p) for p in (1.0, 0.5, 0.0)] == [5e-4, 2.5e-4, 0.0]
 
 
+def test_a_run_saved_before_the_schedule_fields_resumes_with_the_rate_it_ran_with(tmp_path):
+    from fcca_mj.rl.train import _resumed_config
+
+    for saved, expected in (({}, None), ({"final_learning_rate": None}, None), ({"final_learning_rate": 0.0}, 0.0)):
+        (tmp_path / "config.json").write_text(json.dumps({"total_steps": 1000, **saved}))
+        cfg = _resumed_config(tmp_path, make_config(total_steps=1000))
+        assert (cfg.final_learning_rate, cfg.anneal_fraction) == (expected, 1.0), saved
+
+
 def test_plateau_rule():
     rule = PlateauRule(patience=3, min_delta=0.01, loss_tolerance=0.1)
     improving = [rule.update(s, -0.01) for s in (0.1, 0.2, 0.3, 0.4, 0.5, 0.6)]

@@ -65,6 +65,25 @@ def warm_start(model: PPO, path: str | Path) -> list[str]:
     return fresh
 
 
+class AnnealedRate:
+    """An SB3 learning-rate schedule: `start`, then over the last share `fraction` of the budget linear to
+    `end`. SB3 calls it with the share of the budget still to train (1 -> 0)."""
+
+    def __init__(self, start: float, end: float, fraction: float):
+        self.start, self.end, self.fraction = start, end, fraction
+
+    def __call__(self, progress_remaining: float) -> float:
+        ramp = min(1.0, max(0.0, 1.0 - progress_remaining / self.fraction))
+        return self.start + (self.end - self.start) * ramp
+
+
+def learning_rate(cfg: TrainConfig) -> float | AnnealedRate:
+    """The config's learning rate: constant, or annealed to `final_learning_rate` over `anneal_fraction`."""
+    if cfg.final_learning_rate is None:
+        return cfg.learning_rate
+    return AnnealedRate(cfg.learning_rate, cfg.final_learning_rate, cfg.anneal_fraction)
+
+
 def _loaded_objects(rate: float | AnnealedRate) -> dict:
     """What PPO.load takes from us rather than from the file. The file's learning-rate schedule is a pickled
     object; replacing it lets a file load whatever its schedule's class has become since (the optimizer's
@@ -84,25 +103,6 @@ def load_policy(path: str | Path) -> PPO:
         reason = str(err).splitlines()[0][:200] if str(err) else ""
         raise TrainError(f"policy {p} cannot be loaded ({type(err).__name__}{': ' + reason if reason else ''}); "
                          "give a policy.zip written by `fcca-mj train` or `imitate`") from None
-
-
-class AnnealedRate:
-    """An SB3 learning-rate schedule: `start`, then over the last share `fraction` of the budget linear to
-    `end`. SB3 calls it with the share of the budget still to train (1 -> 0)."""
-
-    def __init__(self, start: float, end: float, fraction: float):
-        self.start, self.end, self.fraction = start, end, fraction
-
-    def __call__(self, progress_remaining: float) -> float:
-        ramp = min(1.0, max(0.0, 1.0 - progress_remaining / self.fraction))
-        return self.start + (self.end - self.start) * ramp
-
-
-def learning_rate(cfg: TrainConfig) -> float | AnnealedRate:
-    """The config's learning rate: constant, or annealed to `final_learning_rate` over `anneal_fraction`."""
-    if cfg.final_learning_rate is None:
-        return cfg.learning_rate
-    return AnnealedRate(cfg.learning_rate, cfg.final_learning_rate, cfg.anneal_fraction)
 
 
 def build_model(cfg: TrainConfig, env) -> PPO:
@@ -160,6 +160,9 @@ def _resumed_config(run: Path, cfg: TrainConfig) -> TrainConfig:
     try:
         saved = json.loads((run / "config.json").read_text())
         saved["total_steps"] = max(int(saved["total_steps"]), cfg.total_steps)
+        # a run saved before a schedule field existed goes on as it ran: constant, or annealed over the whole run
+        saved.setdefault("final_learning_rate", None)
+        saved.setdefault("anneal_fraction", 1.0)
     except FileNotFoundError:
         raise TrainError(f"--resume: {run} holds no run (no config.json); start one there without --resume"
                          ) from None
