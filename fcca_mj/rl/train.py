@@ -16,6 +16,7 @@ import traceback
 from functools import partial
 from pathlib import Path
 
+import numpy as np
 import torch
 from stable_baselines3 import PPO
 from stable_baselines3.common.callbacks import CallbackList
@@ -65,29 +66,22 @@ def warm_start(model: PPO, path: str | Path) -> list[str]:
     return fresh
 
 
-class AnnealedRate:
-    """An SB3 learning-rate schedule: `start`, then over the last share `fraction` of the budget linear to
-    `end`. SB3 calls it with the share of the budget still to train (1 -> 0)."""
+def learning_rate(cfg: TrainConfig) -> float | partial:
+    """The config's learning rate: constant, or annealed to `final_learning_rate` over `anneal_fraction`.
 
-    def __init__(self, start: float, end: float, fraction: float):
-        self.start, self.end, self.fraction = start, end, fraction
-
-    def __call__(self, progress_remaining: float) -> float:
-        ramp = min(1.0, max(0.0, 1.0 - progress_remaining / self.fraction))
-        return self.start + (self.end - self.start) * ramp
-
-
-def learning_rate(cfg: TrainConfig) -> float | AnnealedRate:
-    """The config's learning rate: constant, or annealed to `final_learning_rate` over `anneal_fraction`."""
+    SB3 calls a schedule with the share of the budget still to train (1 -> 0); np.interp holds the rate
+    above `anneal_fraction` and ramps it below. Built from numpy alone, so the schedule SB3 pickles into
+    policy.zip names no fcca_mj module and loads whatever becomes of this one.
+    """
     if cfg.final_learning_rate is None:
         return cfg.learning_rate
-    return AnnealedRate(cfg.learning_rate, cfg.final_learning_rate, cfg.anneal_fraction)
+    return partial(np.interp, xp=[0.0, cfg.anneal_fraction], fp=[cfg.final_learning_rate, cfg.learning_rate])
 
 
-def _loaded_objects(rate: float | AnnealedRate) -> dict:
-    """What PPO.load takes from us rather than from the file. The file's learning-rate schedule is a pickled
-    object; replacing it lets a file load whatever its schedule's class has become since (the optimizer's
-    current rate is restored from the file all the same)."""
+def _loaded_objects(rate: float | partial) -> dict:
+    """What PPO.load takes from us rather than from the file: the policy class, and the learning-rate
+    schedule, so a file written with another schedule (or one pickled by an older version) loads all the
+    same; the optimizer's current rate is restored from the file."""
     return {"policy_class": CTDEPolicy, "learning_rate": rate, "lr_schedule": None}
 
 
