@@ -4,8 +4,8 @@ One folder per area, each importing only the ones before it: `sim` (the physics 
 problem, from scenario to metrics), `baselines` (classic controllers), `rl` (learning a policy),
 `design` (reward design); `deploy` (taking a policy to robots) builds on `rl`. The few imports that
 reach up are named in their folder's `__init__.py` and checked by tests/test_layout.py. The command
-line, the configs and what every area shares (run state and lock, progress bars, plots) stay at this
-level. README.md, "Code layout", has one line per module.
+line, the configs and what every area shares (run state and lock, progress bars, plots, the confidence
+intervals of success rates) stay at this level. README.md, "Code layout", has one line per module.
 
 The files that ship with the package (MJCF models, prompt templates, the reward files and the trained
 policy) are package data under `fcca_mj/data/`, found through importlib.resources: the same code reads

@@ -1,10 +1,10 @@
-"""The Wilson score interval against published values and its edge cases."""
+"""The Wilson score interval and Newcombe's intervals of a difference: published values, edge cases."""
 
 import math
 
 import pytest
 
-from fcca_mj.design.confidence import wilson_interval
+from fcca_mj.confidence import difference_interval, wilson_interval
 
 
 @pytest.mark.parametrize("successes,n,lower,upper", [
@@ -35,8 +35,27 @@ def test_shape():
         wilson_interval(3, 2)
 
 
+@pytest.mark.parametrize("k1,n1,k2,n2,lower,upper", [
+    (56, 70, 48, 80, 0.0524, 0.3339),  # Newcombe (1998), independent proportions, method 10
+    (9, 10, 3, 10, 0.1705, 0.8090),
+    (5, 56, 0, 29, -0.0381, 0.1926),
+])
+def test_difference_interval_known_values(k1, n1, k2, n2, lower, upper):
+    lo, hi = difference_interval(k1, n1, k2, n2)
+    assert lo == pytest.approx(lower, abs=5e-5) and hi == pytest.approx(upper, abs=5e-5)
+
+
+def test_difference_interval_shape():
+    assert difference_interval(3, 5, 0, 0) == (-1.0, 1.0)  # an empty sample: nothing is known
+    lo, hi = difference_interval(30, 40, 20, 40)
+    assert difference_interval(20, 40, 30, 40) == pytest.approx((-hi, -lo))  # swapping negates it
+    # the same rates on four times the episodes: about half the width
+    lo4, hi4 = difference_interval(120, 160, 80, 160)
+    assert (hi4 - lo4) / (hi - lo) == pytest.approx(0.5, abs=0.03)
+
+
 def test_paired_difference_interval():
-    from fcca_mj.design.confidence import paired_difference_interval as paired
+    from fcca_mj.confidence import paired_difference_interval as paired
 
     # no discordant pair: the interval is what n episodes cannot exclude, +- (1 - Wilson lower bound of n/n)
     for n in (10, 50, 100):
@@ -49,9 +68,7 @@ def test_paired_difference_interval():
     assert lo < (7 - 2) / 50 < hi and -1 <= lo and hi <= 1
     # positively correlated outcomes (the same hard episodes fail in both) narrow the interval below the
     # unpaired square-and-add one built from the same Wilson bounds
-    p1, p2 = 45 / 50, 43 / 50
-    (l1, u1), (l2, u2) = wilson_interval(45, 50), wilson_interval(43, 50)
-    unpaired = (p1 - p2 - math.hypot(p1 - l1, u2 - p2), p1 - p2 + math.hypot(p2 - l2, u1 - p1))
+    unpaired = difference_interval(45, 50, 43, 50)
     lo, hi = paired(42, 3, 1, 4)
     assert unpaired[0] < lo and hi < unpaired[1]
     with pytest.raises(ValueError, match="counts"):

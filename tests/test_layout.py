@@ -31,8 +31,6 @@ EXCEPTIONS = {
     ("fcca_mj.task.env", "fcca_mj.deploy.render"),
     # train loads the reward file it is given
     ("fcca_mj.rl.train", "fcca_mj.design.reward_api"),
-    # the sim-to-sim gate decides a success drop with design's paired interval of two success rates
-    ("fcca_mj.deploy.sim2sim", "fcca_mj.design.confidence"),
 }
 NEW_AREAS = ("task", "rl", "design", "deploy")
 

@@ -43,7 +43,7 @@ from typing import Callable, Sequence
 import numpy as np
 
 from fcca_mj.deploy.runner import ObsParams, VelocityEstimator, build_inputs, flat_act
-from fcca_mj.design.confidence import paired_difference_interval
+from fcca_mj.confidence import paired_difference_interval
 from fcca_mj.rl.evaluate import run_episodes
 from fcca_mj.task.fcca_task import FCCATask
 from fcca_mj.task.metric_schema import METRICS, REQUIRED, SIM2SIM_TABLE, metrics_of

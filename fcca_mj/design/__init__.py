@@ -6,7 +6,6 @@
 - `designers/`: who writes the next reward (Anthropic, OpenAI-compatible, manual, replay, scripted);
 - `tune`: the paper's Algorithms 1 and 2, K candidates per iteration, resumable;
 - `tune_store`: where a tuning run keeps its files;
-- `confidence`: Wilson and paired intervals of success rates (selection and the sim-to-sim gate);
 - `report`: a tuning run's Table I and figures.
 
 May import `fcca_mj.sim`, `fcca_mj.task`, `fcca_mj.baselines`, `fcca_mj.rl` and the shared top-level

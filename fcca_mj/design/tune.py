@@ -331,7 +331,7 @@ SELECTION_ORDER = tuple((SUCCESS_BOUND if key == "success_rate" else key, METRIC
 
 def success_interval(metrics: dict) -> dict:
     """The success rate of an evaluation with its episode count and 95 % Wilson interval."""
-    from fcca_mj.design.confidence import wilson_interval
+    from fcca_mj.confidence import wilson_interval
 
     p, n = metrics.get("success_rate"), metrics.get("episodes")
     if p is None:

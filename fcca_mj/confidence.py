@@ -1,8 +1,9 @@
-"""The Wilson score interval of a success rate: how sure a rate measured on n episodes is.
+"""How sure a success rate measured on n episodes is: Wilson's interval, and Newcombe's of a difference.
 
 Used by the tuning loop to choose among candidates by what their evaluation shows beyond chance
-(`fcca_mj.design.tune.selection_key`), and, through Newcombe's paired interval, by the sim-to-sim gate to
-tell whether its episodes can decide a success drop (`fcca_mj.deploy.sim2sim.judge`). Wilson rather than
+(`fcca_mj.design.tune.selection_key`); by the plateau stopping rule to tell a stalled run from a noisy
+one (`fcca_mj.rl.callbacks.PlateauRule`), and, in the paired form, by the sim-to-sim gate to tell
+whether its episodes can decide a success drop (`fcca_mj.deploy.sim2sim.judge`). Wilson rather than
 the normal approximation p +- z sqrt(p(1-p)/n): that one collapses to zero width at p = 0 or 1 and
 leaves [0, 1] near them, exactly where the success rates of a good policy sit (Brown, Cai, DasGupta
 2001, "Interval estimation for a binomial proportion").
@@ -29,6 +30,15 @@ def wilson_interval(successes: int, n: int, z: float = Z95) -> tuple[float, floa
     return max(0.0, centre - half), min(1.0, centre + half)
 
 
+def difference_interval(successes1: int, n1: int, successes2: int, n2: int, z: float = Z95) -> tuple[float, float]:
+    """(lower, upper) bound of p1 - p2 for two independent samples, from the Wilson bounds of each.
+
+    Newcombe's square-and-add ("hybrid score") interval, method 10 of Newcombe 1998, "Interval estimation
+    for the difference between independent proportions: comparison of eleven methods".
+    """
+    return _square_and_add(successes1, n1, successes2, n2, 0.0, z)
+
+
 def paired_difference_interval(both: int, first_only: int, second_only: int, neither: int,
                                z: float = Z95) -> tuple[float, float]:
     """(lower, upper) bound of p1 - p2 for paired successes, from the Wilson bounds of p1 and p2.
@@ -43,16 +53,22 @@ def paired_difference_interval(both: int, first_only: int, second_only: int, nei
     if min(a, b, c, d) < 0:
         raise ValueError(f"paired_difference_interval: counts must be >= 0, got {a, b, c, d}")
     n = a + b + c + d
-    if n == 0:
-        return -1.0, 1.0
-    p1, p2 = (a + b) / n, (a + c) / n
-    l1, u1 = wilson_interval(a + b, n, z)
-    l2, u2 = wilson_interval(a + c, n, z)
     margins = (a + b) * (c + d) * (a + c) * (b + d)
     cross = a * d - b * c
     # the corrected correlation of the two outcomes: 0 when it cannot be estimated (a margin is empty)
     corrected = cross - n / 2 if cross > n / 2 else min(cross, 0)
     phi = corrected / math.sqrt(margins) if margins > 0 else 0.0
+    return _square_and_add(a + b, n, a + c, n, phi, z)
+
+
+def _square_and_add(k1: int, n1: int, k2: int, n2: int, phi: float, z: float) -> tuple[float, float]:
+    """Newcombe's bounds of p1 - p2 from the Wilson bounds of p1 and p2, their correlation `phi` (0 when
+    the samples are independent); (-1, 1) when either sample is empty."""
+    if n1 == 0 or n2 == 0:
+        return -1.0, 1.0
+    p1, p2 = k1 / n1, k2 / n2
+    l1, u1 = wilson_interval(k1, n1, z)
+    l2, u2 = wilson_interval(k2, n2, z)
     low = (p1 - l1) ** 2 - 2 * phi * (p1 - l1) * (u2 - p2) + (u2 - p2) ** 2
     high = (p2 - l2) ** 2 - 2 * phi * (p2 - l2) * (u1 - p1) + (u1 - p1) ** 2
     diff = p1 - p2
