@@ -89,11 +89,12 @@ class TrainConfig(BaseModel):
                                  "every step it stays there (evaluation always ends at success)")
     eval_every: int = Field(50_000, gt=0, description="environment steps between evaluations")
     eval_episodes: int = Field(20, gt=0, description="episodes of each evaluation during training")
-    patience: int | None = Field(None, gt=0, description="the plateau stopping rule: stop once the mean "
-                                 "success of the last `patience` evaluations is no more than min_delta above "
-                                 "the `patience` before, and the policy loss is flat (default: off, the step "
-                                 "budget ends the run)")
-    min_delta: float = Field(0.01, ge=0, description="eval success gain that counts as progress")
+    patience: int | None = Field(None, gt=0, description="the plateau stopping rule: stop once the last "
+                                 "`patience` evaluations are, with 95 % confidence, less than min_delta more "
+                                 "successful than the `patience` before, and the policy loss is flat (default: "
+                                 "off, the step budget ends the run)")
+    min_delta: float = Field(0.05, gt=0, le=1, description="the gain in eval success between two windows that the "
+                             "plateau rule must rule out before it stops a run")
     loss_tolerance: float = Field(0.1, ge=0, description="relative policy-loss change that counts as converged")
     final_eval_episodes: int = Field(100, gt=0, description="episodes of the evaluation after training (eval.json)")
     final_policy: Literal["last", "best"] = Field(

@@ -148,6 +148,9 @@ def test_killed_run_resumes_from_its_checkpoint(tmp_path):
     assert 4000 <= done_before < 12000
     assert not (out / "eval.json").exists()
     assert (out / ".lock").read_text().startswith(f"{proc.pid}@")  # left by the killed process ...
+    # a resume builds its schedule from config.json, not from the checkpoint's pickle: edit the final rate
+    config = json.loads((out / "config.json").read_text())
+    (out / "config.json").write_text(json.dumps({**config, "final_learning_rate": 1e-4}))
     r = _cli("train", *args[1:], "--resume")
     assert r.returncode == 0, r.stderr[-2000:]
     assert not (out / ".lock").exists()  # ... taken over by the resume and released at its end
@@ -156,9 +159,9 @@ def test_killed_run_resumes_from_its_checkpoint(tmp_path):
     log = (out / "train_log.csv").read_text().splitlines()
     steps = [int(line.split(",")[0]) for line in log[1:]]
     assert steps == sorted(steps) and steps[0] <= done_before < steps[-1]  # the log continued, not restarted
-    # the learning rate went on down its ramp after the resume: at the end it is almost 0, not the start's
+    # the learning rate went on down its ramp after the resume, to the edited final rate, not the pickled 0
     final_lr = load_policy(out).policy.optimizer.param_groups[0]["lr"]
-    assert 0 <= final_lr < 0.05 * make_config().learning_rate, final_lr
+    assert abs(final_lr - 1e-4) < 0.05 * make_config().learning_rate, final_lr
     again = _cli("train", *args[1:], "--resume")  # nothing left to train: a clear error, the run untouched
     assert again.returncode != 0 and "larger --total-steps" in again.stderr, again.stderr[-2000:]
     assert json.loads((out / "status.json").read_text()) == status
@@ -183,22 +186,27 @@ def test_a_run_saved_before_the_schedule_fields_resumes_with_the_rate_it_ran_wit
 
 
 def test_plateau_rule():
-    rule = PlateauRule(patience=3, min_delta=0.01, loss_tolerance=0.1)
+    rule = PlateauRule(patience=3, min_delta=0.05, loss_tolerance=0.1, episodes=100)
     improving = [rule.update(s, -0.01) for s in (0.1, 0.2, 0.3, 0.4, 0.5, 0.6)]
     assert not any(improving)
-    flat = [rule.update(0.6, -0.01) for _ in range(5)]
-    assert not any(flat[:-1]) and flat[-1] is True  # stops once a whole window holds no gain over the one before
-    # one lucky evaluation early is not the bar: a run still climbing past it in the mean goes on
-    lucky = PlateauRule(3, 0.01, 0.1)
+    flat = [rule.update(0.95, -0.01) for _ in range(6)]
+    # it stops once two whole windows hold the same rate: 285 of 300 against 285 of 300 rules a gain of
+    # 5 points out (the upper bound of the difference is 3.7 points)
+    assert not any(flat[:-1]) and flat[-1] is True
+    # the same flat curve of 20-episode evaluations is noise that could hide a 5-point gain: it goes on
+    noisy = PlateauRule(3, 0.05, 0.1, episodes=20)
+    assert not any(noisy.update(s, -0.01) for s in [0.1, 0.2, 0.3, 0.4, 0.5, 0.6] + [0.95] * 20)
+    # one lucky evaluation early is not the bar: a run still climbing past it goes on
+    lucky = PlateauRule(3, 0.05, 0.1, episodes=100)
     assert not any(lucky.update(s, -0.01) for s in (0.5, 0.9, 0.5, 0.6, 0.65, 0.7, 0.72, 0.75, 0.8, 0.82))
-    moving_loss = PlateauRule(3, 0.01, 0.1)
-    assert not any(moving_loss.update(0.5, -0.01 * (1 + i)) for i in range(8))
+    moving_loss = PlateauRule(3, 0.05, 0.1, episodes=100)
+    assert not any(moving_loss.update(0.95, -0.01 * (1 + i)) for i in range(8))
     # a run that has never succeeded is waiting, not converged: flat loss and 0 % never stop it
-    waiting = PlateauRule(3, 0.01, 0.1)
+    waiting = PlateauRule(3, 0.05, 0.1, episodes=100)
     assert not any(waiting.update(0.0, -0.01) for _ in range(20))
     assert not waiting.update(0.05, -0.01)  # its first success starts the count
-    off = PlateauRule(None, 0.01, 0.1)  # `fcca-mj train`'s default: the budget ends the run
-    assert not any(off.update(0.6, -0.01) for _ in range(30))
+    off = PlateauRule(None, 0.05, 0.1, episodes=100)  # `fcca-mj train`'s default: the budget ends the run
+    assert not any(off.update(0.95, -0.01) for _ in range(30))
 
 
 def test_plateau_replay_stops_a_logged_run_where_the_rule_does(tmp_path, monkeypatch):
@@ -211,15 +219,16 @@ def test_plateau_replay_stops_a_logged_run_where_the_rule_does(tmp_path, monkeyp
     replay = importlib.import_module("plateau_replay").replay
     run = tmp_path / "run"
     run.mkdir()
-    (run / "config.json").write_text(json.dumps(make_config(patience=3).model_dump()))
-    success = [0.9, 0.9, 0.9, 0.9, 0.9, 0.9] + [0.1, 0.2, 0.3, 0.4, 0.5, 0.6] + [0.6] * 5
+    (run / "config.json").write_text(json.dumps(make_config(patience=3, eval_episodes=100).model_dump()))
+    success = [0.95] * 6 + [0.1, 0.2, 0.3, 0.4, 0.5, 0.6] + [0.95] * 6
     with open(run / "train_log.csv", "w", newline="") as f:
         w = csv.writer(f)
         w.writerow(["env_steps", "eval_success", "policy_loss", "curriculum_level"])
         for i, s in enumerate(success):  # a flat start at curriculum level 9 of 10 does not count
             w.writerow([1000 * (i + 1), s, -0.01, 9 if i < 6 else 10])
-    assert replay(run) == 17000  # the fifth 0.6 on the full scenario, as in test_plateau_rule
+    assert replay(run) == 18000  # the sixth 0.95 on the full scenario, as in test_plateau_rule
     assert replay(run, patience=6) is None
+    assert replay(run, min_delta=0.03) is None  # 3.7 points of gain cannot be ruled out
 
 
 def test_curriculum_moves_on_when_the_level_is_passed_and_never_lags_the_ramp():

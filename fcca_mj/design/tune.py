@@ -79,8 +79,8 @@ ITERATION_SCHEMA = "fcca-mj/tune-iteration/v1"
 # run products go under runs/ in the current directory, never into the package or the source tree
 DEFAULT_ROOT = Path("runs") / "tune"
 DEFAULT_RUNS_ROOT = Path("runs") / "train"
-# a loop trains many candidates: the plateau rule ends those that stopped improving. `fcca-mj train` leaves
-# it off, because its 20-episode evaluations cannot tell a run's slow late gains from noise
+# a loop trains many candidates: the plateau rule ends those whose evaluations rule out further gain, which
+# frees the cores for the next. `fcca-mj train` leaves it off: a run's slow late gains are worth its budget
 # (train_overrides can set patience here too)
 CANDIDATE_PATIENCE = 6
 

@@ -26,6 +26,7 @@ from stable_baselines3.common.logger import Logger
 from stable_baselines3.common.utils import configure_logger
 from tqdm import tqdm
 
+from fcca_mj.confidence import difference_interval
 from fcca_mj.progress import progress_bar
 from fcca_mj.rl.evaluate import write_json_atomic
 from fcca_mj.rl.policy import CTDEPolicy
@@ -264,18 +265,22 @@ class KeepBest(AfterEvaluation):
 class PlateauRule:
     """'Train until the loss converges': stop once evaluation success and policy loss have both plateaued.
 
-    Plateau: the mean success of the last `patience` evaluations beat the mean of the `patience` before
-    them by no more than `min_delta`, and the mean policy loss of the last window moved less than
-    `loss_tolerance` (relative) from the window before it. Means of equal windows, not the best
-    evaluation so far: an evaluation of 20 episodes varies by about 8 points, so the best of many is a
-    lucky draw that later windows rarely beat, and a rule against it stopped runs that were still
-    improving. A run without any successful evaluation yet never stops here: from
-    scratch, a policy can hold the triangle and wait (flat loss, 0 % success) for a long time before
-    its first success. The step budget stays the hard bound.
+    Plateau: with 95 % confidence, the last `patience` evaluations succeed less than `min_delta` more
+    often than the `patience` before them (the upper bound of Newcombe's interval for the difference of
+    the two windows' pooled success rates, each window `patience` x `episodes` episodes), and the mean
+    policy loss of the last window moved less than `loss_tolerance` (relative) from the window before it.
+    A bound rather than the difference of the two means: an evaluation of 20 episodes varies by about 8
+    points, so two windows' means differ by noise as much as by progress, and a rule on them stopped runs
+    that were still improving. The bound is narrow only where the windows hold many episodes or a success
+    rate near 0 or 1, so a noisy run goes on. The count starts at the first successful evaluation: from
+    scratch, a policy can hold the triangle and wait (flat loss, 0 % success) for a long time before it,
+    and near 0 % the bound is narrow, so a window of first successes against one of none would read as
+    no gain. The step budget stays the hard bound.
     """
 
-    def __init__(self, patience: int | None, min_delta: float, loss_tolerance: float):
+    def __init__(self, patience: int | None, min_delta: float, loss_tolerance: float, episodes: int):
         self.patience, self.min_delta, self.loss_tolerance = patience, min_delta, loss_tolerance
+        self.episodes = episodes
         self.success: list[float] = []
         self.loss: list[float] = []
 
@@ -285,11 +290,14 @@ class PlateauRule:
         p = self.patience
         if p is None:  # the rule is off
             return False
-        if len(self.success) < 2 * p or max(self.success) <= 0:  # a run that never succeeded has not converged
+        first = next((i for i, s in enumerate(self.success) if s > 0), None)
+        if first is None or len(self.success) - first < 2 * p:  # waiting for success, or just begun to succeed
             return False
-        no_gain = np.mean(self.success[-p:]) <= np.mean(self.success[-2 * p:-p]) + self.min_delta
-        old, new = np.mean(self.loss[-2 * p:-p]), np.mean(self.loss[-p:])
-        flat = abs(new - old) <= self.loss_tolerance * max(abs(old), 1e-8)
+        new, old = (round(sum(self.success[w]) * self.episodes) for w in (slice(-p, None), slice(-2 * p, -p)))
+        n = p * self.episodes
+        no_gain = difference_interval(new, n, old, n)[1] < self.min_delta
+        old_loss, new_loss = np.mean(self.loss[-2 * p:-p]), np.mean(self.loss[-p:])
+        flat = abs(new_loss - old_loss) <= self.loss_tolerance * max(abs(old_loss), 1e-8)
         return bool(no_gain and flat)
 
 

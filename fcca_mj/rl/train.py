@@ -202,7 +202,7 @@ def _train(cfg: TrainConfig, run: Path, scenario, reward_fn, resume: bool, progr
     stats, terms = EpisodeStats(vec), RewardTerms(vec)
     bar = TrainProgress(stats, vec, cfg.total_steps, start, disable=not progress)
     best = KeepBest(run / "best", state)
-    stop = PlateauStop(PlateauRule(cfg.patience, cfg.min_delta, cfg.loss_tolerance), vec.task, state)
+    stop = PlateauStop(PlateauRule(cfg.patience, cfg.min_delta, cfg.loss_tolerance, cfg.eval_episodes), vec.task, state)
     checkpoint = Checkpoint(run / "checkpoints", vec.task, parts=[stop, best])
     evaluation = PeriodicEvaluation(partial(_evaluate_during_training, cfg), cfg.eval_every, vec.n_agents,
                                     after_eval=[TrainLog(run / "train_log.csv", stats, vec.task), best, stop,
