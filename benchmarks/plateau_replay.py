@@ -18,8 +18,8 @@ import csv
 import json
 from pathlib import Path
 
-from fcca_mj.design.tune import CANDIDATE_PATIENCE
 from fcca_mj.config import make_config
+from fcca_mj.design.tune import CANDIDATE_PATIENCE
 from fcca_mj.rl.callbacks import PlateauRule
 from fcca_mj.task.fcca_task import curriculum_levels
 from fcca_mj.task.scenario import load_scenario

@@ -6,7 +6,7 @@
 - `runner`: the JSON-lines robot runner (`python -m fcca_mj.deploy.runner`), numpy and onnxruntime only.
 
 May import `fcca_mj.sim`, `fcca_mj.task`, `fcca_mj.baselines`, `fcca_mj.rl` and the shared top-level
-modules; nothing from `design`. `runner` imports nothing
-but numpy, onnxruntime and the numpy-only `fcca_mj.task.formation`, `fcca_mj.task.observe` and
-`fcca_mj.sim.kinematics`; this file imports nothing, so the runner runs on a robot.
+modules; nothing from `design`. `runner` imports nothing but numpy, onnxruntime and the numpy-only
+`fcca_mj.task.formation`, `fcca_mj.task.observe` and `fcca_mj.sim.kinematics`; this file imports
+nothing, so the runner runs on a robot.
 """
