@@ -172,6 +172,7 @@ def test_the_whole_loop_through_saved_replies(tmp_path, monkeypatch, capsys):
     assert "no fenced python" in Path(run["waiting"][0]["prompt"]).read_text()
     assert "import" in Path(run["waiting"][1]["prompt"]).read_text()
     assert trained == []
+    repair_prompts = [Path(w["prompt"]).read_text() for w in run["waiting"]]
 
     # 4. good repairs: iteration 0 trains and evaluates both, then iteration 1's feedback requests wait
     for w in run["waiting"]:
@@ -181,6 +182,10 @@ def test_the_whole_loop_through_saved_replies(tmp_path, monkeypatch, capsys):
     assert trained == ["chat/iter_0/cand_0", "chat/iter_0/cand_1"]
     assert evaluated == ["iter_0/cand_0", "iter_0/cand_1"]
     assert [a["kind"] for a in json.loads((run_dir / "iter_0/cand_1/attempts.json").read_text())] == ["rejected", "ok"]
+    # the stored steps keep every prompt.md exactly as the person was given it
+    for j in (0, 1):
+        assert (run_dir / f"iter_0/cand_{j}/attempt_0/prompt.md").read_text() == initial
+        assert (run_dir / f"iter_0/cand_{j}/attempt_1/prompt.md").read_text() == repair_prompts[j]
     feedback = run["waiting"]
     assert [(w["iteration"], w["candidate"]) for w in feedback] == [(1, 0), (1, 1)]
     assert "History of all earlier iterations" in Path(feedback[0]["prompt"]).read_text()

@@ -327,12 +327,22 @@ def connection_error(name: str, url: str, err: Exception, max_retries: int) -> D
 # --- storing attempts (read back by the replay designer) -----------------------
 
 
+def render_request(system: str | None, messages: list[dict]) -> str:
+    """A request as one readable markdown file: the system prompt, then each message under its role."""
+    parts = ["## System prompt", "", system.strip(), ""] if system is not None else []
+    for message in messages:
+        parts += [f"## {message['role'].capitalize()}", "", str(message["content"]).strip(), ""]
+    return "\n".join(parts)
+
+
 def write_attempts(directory: str | Path, attempts: list[Attempt], system: str | None = None) -> Path:
     """Store one design step under `directory` (e.g. runs/tune/<run>/iter_<k>/cand_<j>/).
 
-    Writes attempt_<a>/{prompt.md, response.md (if a reply came), error.txt (if it failed)},
-    `prompt.md` / `response.md` of the last attempt that got a reply, `system.md`, and
-    `attempts.json` (kind, error, model, usage, timing per attempt).
+    Writes attempt_<a>/{prompt.md (the whole request, `render_request`), messages.json, response.md
+    (if a reply came), error.txt (if it failed)}, `prompt.md` (the last user message) / `response.md`
+    of the last attempt that got a reply, `system.md`, and `attempts.json` (kind, error, model, usage,
+    timing per attempt). The attempt's prompt.md is the file the manual designer hands to a person,
+    so it keeps exactly what the LLM was shown.
     """
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
@@ -342,7 +352,7 @@ def write_attempts(directory: str | Path, attempts: list[Attempt], system: str |
     for a in attempts:
         sub = directory / f"attempt_{a.index}"
         sub.mkdir(exist_ok=True)
-        (sub / "prompt.md").write_text(a.prompt, encoding="utf-8")
+        (sub / "prompt.md").write_text(render_request(system, a.messages), encoding="utf-8")
         (sub / "messages.json").write_text(json.dumps(a.messages, indent=1), encoding="utf-8")
         if a.reply_text is not None:
             (sub / "response.md").write_text(a.reply_text, encoding="utf-8")

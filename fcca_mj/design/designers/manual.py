@@ -23,7 +23,7 @@ import json
 from pathlib import Path
 from typing import Callable
 
-from fcca_mj.design.designers.base import AwaitingReply, DesignReply, DesignRequest, StaleReply
+from fcca_mj.design.designers.base import AwaitingReply, DesignReply, DesignRequest, StaleReply, render_request
 from fcca_mj.design.designers.codeblock import find_python
 
 PROMPT = "prompt.md"
@@ -34,10 +34,7 @@ DEFAULT_LABEL = "manual"
 
 def render_prompt(request: DesignRequest) -> str:
     """The request as one markdown file: the system prompt, then each message under its role."""
-    parts = ["## System prompt", "", request.system.strip(), ""]
-    for message in request.messages:
-        parts += [f"## {message['role'].capitalize()}", "", str(message["content"]).strip(), ""]
-    return "\n".join(parts)
+    return render_request(request.system, request.messages)
 
 
 class ManualDesigner:
