@@ -219,6 +219,30 @@ def test_selection_reason_says_whether_the_win_is_beyond_chance():
     assert selection_reason([result(0, 1, 1, state="failed")]) == "every candidate failed"
 
 
+def test_a_worse_current_version_is_sent_with_the_best_earlier_code():
+    # a model asked to "keep what made an earlier version better" needs that version's code, not its weights
+    from fcca_mj.design.tune import design_request
+    from fcca_mj.task.scenario import load_scenario
+
+    def record(k, successes, source):
+        return {"iteration": k, "phase": "online", "scenario": "complex", "chosen": 0, "components": None,
+                "candidates": [{"candidate": 0, "state": "finished"}], "reward_source": source,
+                "metrics": result(0, successes, 100)["metrics"]}
+
+    code = [GOOD.replace("10.0 *", f"{w}.0 *") for w in (3, 7, 5)]
+    records = [record(0, 40, code[0]), record(1, 90, code[1]), record(2, 60, code[2])]
+    cfg, scenario = tiny_config(Path("unused")), load_scenario("complex")
+
+    def prompt(records):
+        return design_request(cfg, len(records), 0, scenario, records[-1], records).messages[-1]["content"]
+
+    text = prompt(records)
+    current = text.split("## Evaluation metrics")[0]
+    best = text.split("## The best version so far: iteration 1")[1].split("## The original requirements")[0]
+    assert code[2].strip() in current and code[1].strip() in best and code[0].strip() not in text
+    assert "The best version so far" not in prompt(records[:2])  # the current one is the best
+
+
 @pytest.mark.slow
 def test_llm_designer_broken_reply_then_version(tmp_path):
     with FakeLLMServer() as srv:

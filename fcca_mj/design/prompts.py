@@ -10,7 +10,8 @@ The stage builders at the bottom (`system_prompt`, `initial_prompt`,
 - system:           `system.md` (role), sent as the system prompt;
 - initial:          `initial.md` = task + observation classes + output format (Algorithm 1 start);
 - feedback:         `feedback.md` = current reward, metrics table, per-component statistics,
-                    history of ALL earlier iterations, the original requirements restated;
+                    history of ALL earlier iterations, the best earlier version's code when the current
+                    one is worse (`best_version.md`), the original requirements restated;
 - execution_error:  `execution_error.md` = the error/traceback of the failing reply.
 """
 
@@ -239,20 +240,25 @@ def initial_prompt(scenario=None, reach_and_stay: bool = False) -> str:
 
 def feedback_prompt(*, iteration: int, metrics: Mapping | None, components: Mapping | None,
                     history: Sequence[Mapping] | None, reward_source: str, evaluation: str | None = None,
-                    scenario=None, reach_and_stay: bool = False) -> str:
+                    scenario=None, reach_and_stay: bool = False, best: tuple[int, str] | None = None) -> str:
     """Algorithm 2 feedback: metrics, component statistics, ALL earlier iterations, the requirements and the
     observation classes restated (each request is a new conversation, so nothing else tells the model what
     `obs` holds).
 
     `evaluation` says what was evaluated (e.g. "20 episodes of the complex scenario"); default from metrics["episodes"].
+    `best`: (iteration, code) of the best earlier version when the current one is worse. The prompt asks the
+    model to keep what made an earlier version better, and the history table holds only its terms' weights.
     """
     if evaluation is None:
         n = (metrics or {}).get("episodes")
         evaluation = f"{n} evaluation episodes" if n else "evaluation episodes"
+    best_version = "" if best is None else "\n" + render("best_version", iteration=best[0],
+                                                          reward_source=best[1].strip())
     return render("feedback", iteration=iteration, evaluation=evaluation, reward_source=reward_source.strip(),
                   metrics_table=metrics_table(metrics), components_table=components_table(components),
-                  history_table=history_table(history), task=task_prompt(scenario, reach_and_stay),
-                  observation=observation_prompt(), output_format=output_format_prompt())
+                  history_table=history_table(history), best_version=best_version,
+                  task=task_prompt(scenario, reach_and_stay), observation=observation_prompt(),
+                  output_format=output_format_prompt())
 
 
 def execution_error_prompt(error: str) -> str:

@@ -108,15 +108,17 @@ class DesignRequest:
     @classmethod
     def feedback(cls, *, iteration: int, metrics: dict | None, history: list[dict], previous_source: str,
                  components: dict | None = None, evaluation: str | None = None, scenario=None, candidate: int = 0,
-                 conversation: list[dict] | None = None, reach_and_stay: bool = False) -> "DesignRequest":
+                 conversation: list[dict] | None = None, reach_and_stay: bool = False,
+                 best: tuple[int, str] | None = None) -> "DesignRequest":
         """Algorithm 2: `feedback.md` with the metrics, component statistics, ALL earlier iterations and the
-        requirements restated. By default a fresh conversation (the prompt restates everything, which keeps it
-        bounded); pass `conversation` (ending with an assistant message) to continue an earlier chat."""
+        requirements restated; `best` = (iteration, code) of a better earlier version, shown beside the current.
+        By default a fresh conversation (the prompt restates everything, which keeps it bounded); pass
+        `conversation` (ending with an assistant message) to continue an earlier chat."""
         from fcca_mj.design.prompts import feedback_prompt, system_prompt
 
         content = feedback_prompt(iteration=iteration, metrics=metrics, components=components, history=history,
                                   reward_source=previous_source, evaluation=evaluation, scenario=scenario,
-                                  reach_and_stay=reach_and_stay)
+                                  reach_and_stay=reach_and_stay, best=best)
         messages = [dict(m) for m in (conversation or [])] + [{"role": "user", "content": content}]
         return cls(stage="feedback", iteration=iteration, system=system_prompt(), messages=messages,
                    metrics=dict(metrics) if metrics else None, history=[dict(h) for h in history],
