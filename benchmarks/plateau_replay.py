@@ -5,8 +5,8 @@
 The stopping rule only ends a run; it never changes what PPO does before that. So feeding a run's
 logged in-training evaluations (train_log.csv: eval_success, policy_loss, curriculum_level) to
 `fcca_mj.rl.callbacks.PlateauRule` in order says exactly where the rule would have stopped it. The
-rule's settings are today's defaults (`min_delta`, `loss_tolerance`; the patience of the run, or of the
-tuning loop's candidates for a run trained without the rule) unless given here, and its episodes per
+rule's settings are today's defaults (`min_delta`, `loss_tolerance`; the patience of the run, or 6 for a run
+trained without the rule) unless given here, and its episodes per
 evaluation are the run's. Prints one line per run: the steps it trained, why it stopped (status.json),
 and where the rule stops it ("-": not before the run's end).
 """
@@ -19,17 +19,18 @@ import json
 from pathlib import Path
 
 from fcca_mj.config import make_config
-from fcca_mj.design.tune import CANDIDATE_PATIENCE
 from fcca_mj.rl.callbacks import PlateauRule
 from fcca_mj.task.fcca_task import curriculum_levels
 from fcca_mj.task.scenario import load_scenario
+
+PATIENCE = 6  # for a run trained without the rule: the patience `tune` candidates once had
 
 
 def replay(run: Path, patience: int | None = None, min_delta: float | None = None) -> int | None:
     """Env steps of the evaluation at which the rule stops `run`, or None if it never does."""
     cfg = json.loads((run / "config.json").read_text())
     defaults = make_config()
-    rule = PlateauRule(patience or cfg["patience"] or CANDIDATE_PATIENCE, min_delta or defaults.min_delta,
+    rule = PlateauRule(patience or cfg["patience"] or PATIENCE, min_delta or defaults.min_delta,
                        defaults.loss_tolerance, cfg["eval_episodes"])
     full = curriculum_levels(cfg.get("curriculum", "none"), load_scenario(cfg["scenario"]).n_obstacles)
     for row in csv.DictReader(open(run / "train_log.csv")):

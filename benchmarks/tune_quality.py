@@ -31,7 +31,7 @@ from pathlib import Path
 from fcca_mj import REWARDS
 from fcca_mj.cli import _parse_sets
 from fcca_mj.design.reward_api import load_reward
-from fcca_mj.design.tune import CANDIDATE_PATIENCE, TuneConfig, load_run, make_tune_config, resume_config, tune
+from fcca_mj.design.tune import TuneConfig, load_run, make_tune_config, resume_config, tune
 from fcca_mj.design.tune_store import read_json
 from fcca_mj.rl.evaluate import evaluate, policy_actor, write_json_atomic
 from fcca_mj.rl.train import load_policy, make_config, train
@@ -153,7 +153,7 @@ def main() -> None:
     budget = max(1, total_steps if args.human_budget == "total" else lineage_steps)
     start = cfg.get("start_policy")
     train_scenario = cfg.get("train_scenario") or args.scenario
-    tc = make_config(**{"patience": CANDIDATE_PATIENCE, **cfg["train_overrides"], "reward": str(REWARDS / "human"),
+    tc = make_config(**{**cfg["train_overrides"], "reward": str(REWARDS / "human"),
                         "scenario": train_scenario,
                         "total_steps": budget, "seed": args.seed, "init_from": start})
     if args.human_run:

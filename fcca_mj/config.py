@@ -46,7 +46,8 @@ class TrainConfig(BaseModel):
     seed: int = Field(0, description="seed of PPO and the training environments; evaluations during and after "
                       "training play this evaluation seed's fixed episodes")
     n_envs: int = Field(32, gt=0, description="environments stepped together")
-    n_steps: int = Field(128, gt=0, description="rollout length per env slot")
+    # MAPPO's large batches: 32 x 256 x 3 robots = 24576 samples per update, as many gradient steps per env step
+    n_steps: int = Field(256, gt=0, description="rollout length per env slot")
     batch_size: int = Field(1024, gt=0, description="PPO minibatch, in agent samples (a rollout holds n_envs x "
                             "n_steps x 3 robots)")
     n_epochs: int = Field(5, gt=0, description="PPO epochs per update (the paper used 15: three times the compute "

@@ -14,7 +14,7 @@ import fcca_mj.design.tune as tune_mod
 from fake_llm_server import FakeLLMServer, reply
 from fcca_mj import cli
 from fcca_mj.config import TrainConfig, usable_cores
-from fcca_mj.design.tune import (CANDIDATE_PATIENCE, TuneError, choose, load_run, make_tune_config, resume_config,
+from fcca_mj.design.tune import (TuneError, choose, load_run, make_tune_config, resume_config,
                                  selection_key, selection_reason, success_interval, tune)
 from fcca_mj.task.metrics import validate_report
 
@@ -82,8 +82,8 @@ def test_cli_tune_and_report(tmp_path, capsys):
     # two candidates trained at once: each had its share of the cores as torch threads
     configs = [json.loads(p.read_text()) for p in runs.glob("demo/**/config.json")]
     assert len(configs) == 4 and {c["torch_threads"] for c in configs} == {max(1, usable_cores() // 2)}
-    # the loop keeps the plateau rule for its candidates, which `fcca-mj train` leaves off
-    assert {c["patience"] for c in configs} == {CANDIDATE_PATIENCE} and TrainConfig().patience is None
+    # candidates train their whole budget, as `fcca-mj train` does: no plateau stop unless --train sets one
+    assert {c["patience"] for c in configs} == {None} == {TrainConfig().patience}
     # resuming a finished run trains nothing and keeps the iteration count
     assert cli.main(["tune", "--resume", str(run_dir)]) == 0
     assert "(done before)" in capsys.readouterr().out

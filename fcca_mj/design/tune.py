@@ -79,10 +79,6 @@ ITERATION_SCHEMA = "fcca-mj/tune-iteration/v1"
 # run products go under runs/ in the current directory, never into the package or the source tree
 DEFAULT_ROOT = Path("runs") / "tune"
 DEFAULT_RUNS_ROOT = Path("runs") / "train"
-# a loop trains many candidates: the plateau rule ends those whose evaluations rule out further gain, which
-# frees the cores for the next. `fcca-mj train` leaves it off: a run's slow late gains are worth its budget
-# (train_overrides can set patience here too)
-CANDIDATE_PATIENCE = 6
 
 
 def rewards_root(root: str | Path | None = None) -> Path:
@@ -687,8 +683,9 @@ def plan_iteration(run: TuneRun, k: int, records: list[dict]) -> IterationPlan:
     # candidates that train at once share the cores: the torch threads of each are its share of them
     n_cand = 1 if (k == 0 and cfg.start_reward) else cfg.candidates
     threads = 1 if cfg.backend == "ray" else max(1, usable_cores() // min(n_cand, parallel_candidates(cfg)))
+    # no plateau stop unless train_overrides set `patience`: as for `fcca-mj train`, the late gains and the
+    # learning-rate annealing of a run's last third are worth its budget
     train_kwargs = {"final_eval_episodes": cfg.eval_episodes, "torch_threads": threads,
-                    "patience": CANDIDATE_PATIENCE,
                     **({"curriculum": "none"} if init_from else {}),
                     **cfg.train_overrides,
                     **(cfg.warm_train_overrides if warm else {}), "scenario": train_scenario,
