@@ -448,9 +448,9 @@ def design_request(cfg: TuneConfig, k: int, j: int, scenario, base: dict | None,
     if base["scenario"] != scenario.name:
         evaluation += f" (Algorithm 1 is over: the next reward is trained on the {scenario.name} scenario)"
     # a worse current version would otherwise leave the model to guess the better one's code from its weights
-    best = best_record(records)
-    shown_best = None if best is None or best["reward_source"] in (None, base["reward_source"]) else \
-        (best["iteration"], best["reward_source"])
+    best, shown_best = best_record(records), None
+    if best is not None and best["reward_source"] not in (None, base["reward_source"]):
+        shown_best = (best["iteration"], best["reward_source"])
     return DesignRequest.feedback(iteration=k, metrics=base["metrics"], history=[history_entry(r) for r in records],
                                   previous_source=base["reward_source"], components=base.get("components"),
                                   evaluation=evaluation, scenario=scenario, candidate=j,
