@@ -39,3 +39,24 @@ def test_json_outputs_get_the_same_file_mode_as_any_other_output(tmp_path):
     write_json_atomic(tmp_path / "eval.json", {"a": 1})
     (tmp_path / "plain.md").write_text("x")
     assert os.stat(tmp_path / "eval.json").st_mode == os.stat(tmp_path / "plain.md").st_mode
+
+
+def test_time_breakdown_counts_the_same_successes_and_times_as_the_protocol(monkeypatch):
+    """benchmarks/time_breakdown.py replays the protocol's episodes: its successes and mean time are eval's."""
+    import importlib
+    from pathlib import Path
+
+    from fcca_mj.baselines import make_controller
+    from fcca_mj.rl.evaluate import controller_actor, evaluate
+    from fcca_mj.task.scenario import load_scenario
+
+    monkeypatch.syspath_prepend(str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    breakdown = importlib.import_module("time_breakdown").breakdown
+    got = breakdown("scripted", seed=0, episodes=12, n_envs=8)  # two batches, the second one partial
+    report = evaluate(load_scenario("complex"), "planar", controller_actor(make_controller("scripted")),
+                      "scripted", [0], 12, progress=False)
+    assert got["successes"] == round(report["metrics"]["success_rate"] * 12) > 0
+    assert abs(got["time_s"] - report["metrics"]["avg_time_s"]) < 1e-9
+    # a robot stops within the goal tolerance, so it drives at least the straight line less that
+    assert got["path_m"] >= got["straight_m"] - load_scenario("complex").goal_tolerance
+    assert 0 < got["speed_m_s"] <= load_scenario("complex").max_speed + 1e-9

@@ -1,0 +1,84 @@
+"""Where a method's time to the goal goes: path length, cruising speed and the final approach.
+
+    python benchmarks/time_breakdown.py rewards/human/policy.zip orca-f [--seed 0] [--episodes 300]
+
+Runs the protocol's episodes 0..N-1 of one evaluation seed (the same episodes for every method) and,
+over the successful ones, prints per method: the time to the goal, the straight-line distance from
+start to goal and the path each robot drove (means over robots), its mean speed while not yet inside
+its goal tolerance, and the final approach (from the first decision at which every robot is within
+1 m of its goal to the team's arrival). A method that is slower at the same speed drives further.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+import numpy as np
+
+from fcca_mj.baselines import make_controller
+from fcca_mj.rl.evaluate import controller_actor, policy_actor
+from fcca_mj.task.fcca_task import FCCATask
+from fcca_mj.task.scenario import episode_seed, load_scenario
+
+NEAR = 1.0  # [m] every robot this close to its goal starts the final approach
+ORCA_MARGIN = 0.1  # the tuned ORCA-F of the results tables
+
+
+def make_actor(name: str):
+    if name.endswith(".zip"):
+        from fcca_mj.rl.train import load_policy
+
+        return policy_actor(load_policy(name))
+    kwargs = {"safety_margin": ORCA_MARGIN} if name == "orca-f" else {}
+    return controller_actor(make_controller(name, **kwargs))
+
+
+def breakdown(name: str, seed: int, episodes: int, n_envs: int = 32) -> dict:
+    cfg = load_scenario("complex")
+    act = make_actor(name)
+    rows = []
+    for first in range(0, episodes, n_envs):
+        batch = min(n_envs, episodes - first)
+        task = FCCATask(cfg, "planar", n_envs=batch)
+        task.reset(range(batch), [episode_seed(seed, k) for k in range(first, first + batch)])
+        straight = task.last_obs.agent.goal_distance.mean(axis=1)
+        path, speed_sum, speed_n = np.zeros(batch), np.zeros(batch), np.zeros(batch)
+        near_at = np.full(batch, np.nan)
+        done, success, ended_at = np.zeros(batch, bool), np.zeros(batch, bool), np.zeros(batch)
+        while not done.all():
+            _, _, term, trunc, _ = task.step(act(task))
+            obs, live = task.last_obs, ~done
+            v = np.linalg.norm(obs.agent.velocity, axis=-1)  # (E, N)
+            path += np.where(live, v.mean(axis=1) * cfg.dt, 0.0)
+            moving = live[:, None] & ~obs.events.reached
+            speed_sum += (v * moving).sum(axis=1)
+            speed_n += moving.sum(axis=1)
+            near = live & (obs.agent.goal_distance < NEAR).all(axis=1) & np.isnan(near_at)
+            near_at[near] = task.step_count[near] * cfg.dt
+            for i in np.flatnonzero(live & (term | trunc)):
+                success[i] = task.episode_metrics(int(i), bool(term[i]), bool(trunc[i])).success
+                ended_at[i] = task.step_count[i] * cfg.dt
+            done |= term | trunc
+        for i in np.flatnonzero(success):
+            rows.append((ended_at[i], straight[i], path[i], speed_sum[i] / speed_n[i], ended_at[i] - near_at[i]))
+    time, straight, path, speed, final = np.mean(rows, axis=0)
+    return {"method": name, "successes": len(rows), "time_s": time, "straight_m": straight, "path_m": path,
+            "speed_m_s": speed, "final_approach_s": final}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("methods", nargs="+", help="policy.zip files or controllers (orca-f, apf, scripted)")
+    ap.add_argument("--seed", type=int, default=0, help="evaluation seed")
+    ap.add_argument("--episodes", type=int, default=300, help="episodes 0..N-1 of that seed")
+    args = ap.parse_args()
+    print("| method | successes | time [s] | straight line [m] | path [m] | speed [m/s] | final approach [s] |")
+    print("|---|---|---|---|---|---|---|")
+    for name in args.methods:
+        r = breakdown(name, args.seed, args.episodes)
+        print(f"| {r['method']} | {r['successes']} | {r['time_s']:.2f} | {r['straight_m']:.2f} | {r['path_m']:.2f} "
+              f"| {r['speed_m_s']:.3f} | {r['final_approach_s']:.2f} |")
+
+
+if __name__ == "__main__":
+    main()
