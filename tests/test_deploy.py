@@ -14,7 +14,7 @@ from fcca_mj.deploy.runner import DeployInputError, FormationRunner, parse_measu
 from fcca_mj.task.formation import assign_goals
 from fcca_mj.task.scenario import load_scenario
 
-SHIPPED = REWARDS / "progress_safe" / "policy.zip"
+SHIPPED = REWARDS / "human" / "policy.zip"  # the default shipped policy, trained from scratch
 STARTS = np.array([[-5.0, -5.0], [-5.0, -4.0], [-5.0, -3.0]])  # the scenarios' start line
 ANCHOR = np.array([4.0, 6.0])
 

@@ -92,7 +92,7 @@ with warnings.catch_warnings():
     assert run(["fcca-mj", "--version"], work, env).strip() == f"fcca-mj {version}"
     data = purelib / "fcca_mj" / "data"
     for name in ("models/arena/scene.xml", "prompts/initial.md", "rewards/human/reward.py",
-                 "rewards/template/reward.py", "rewards/progress_safe/policy.zip"):
+                 "rewards/template/reward.py", "rewards/human/policy.zip", "rewards/progress_safe/policy.zip"):
         assert (data / name).is_file() and not (data / name).is_symlink(), name
     # every module of every area folder (sim/, task/, rl/, design/designers/, ...) is in the wheel
     modules = {p.relative_to(CHECKOUT) for p in (CHECKOUT / "fcca_mj").rglob("*.py")
@@ -114,9 +114,9 @@ def test_the_commands_run_outside_the_checkout_and_write_under_runs(installed):
     config = json.loads((work / "runs" / "human_open_s0" / "config.json").read_text())
     assert Path(config["reward"]).is_relative_to(purelib)  # the default reward is the packaged one
 
-    run(["fcca-mj", "eval", "--policy", "rewards/progress_safe/policy.zip", "--scenario", "complex", "--episodes",
+    run(["fcca-mj", "eval", "--policy", "rewards/human/policy.zip", "--scenario", "complex", "--episodes",
          "2", "--seeds", "0", "--n-envs", "2", "--quiet", "--json", "eval.json"], work, env)
-    assert json.loads((work / "eval.json").read_text())["controller"] == "ppo:progress_safe"
+    assert json.loads((work / "eval.json").read_text())["controller"] == "ppo:human"
 
     run(["fcca-mj", "tune", "--designer", "scripted", "--run", "t", "--iterations", "1", "--total-steps", "128",
          "--eval-episodes", "1", "--workers", "1", *[f"--train={k}={v}" for k, v in TINY.items()]], work, env)

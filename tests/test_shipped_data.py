@@ -22,6 +22,7 @@ def test_a_shipped_name_resolves_to_the_package_copy_where_no_such_path_exists(t
     monkeypatch.chdir(tmp_path)
     assert shipped("rewards/human") == shipped("human") == REWARDS / "human"
     assert make_config(reward="rewards/goal_only").reward == str(REWARDS / "goal_only")
+    assert resolve_policy("rewards/human/policy.zip") == REWARDS / "human" / "policy.zip"
     assert resolve_policy("rewards/progress_safe/policy.zip") == REWARDS / "progress_safe" / "policy.zip"
     assert shipped("rewards/no_such_reward") == Path("rewards/no_such_reward")  # the error names what was given
 

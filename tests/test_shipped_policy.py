@@ -31,7 +31,7 @@ def test_the_shipped_policy_is_the_one_its_sha256_names():
 
 
 def test_a_policy_saved_before_the_package_moved_into_folders_loads():
-    """SB3 pickles the policy class by its module path; the shipped zip names the old `fcca_mj.policy`.
+    """SB3 pickles the policy class by its module path; the BC-based zip names the old `fcca_mj.policy`.
 
     `load_policy` (and the resume path of `train`) hand SB3 the class instead (`custom_objects`), so the
     zip's own path is never imported.
@@ -39,9 +39,10 @@ def test_a_policy_saved_before_the_package_moved_into_folders_loads():
     from fcca_mj.rl.policy import CTDEPolicy
     from fcca_mj.rl.train import load_policy
 
+    old = REWARDS / "progress_safe" / "policy.zip"
+    data = json.loads(zipfile.ZipFile(old).read("data"))
+    assert data["policy_class"]["__module__"] == "fcca_mj.policy", "the zip no longer tests the old path"
     for reward in SHIPPED:
-        data = json.loads(zipfile.ZipFile(reward / "policy.zip").read("data"))
-        assert data["policy_class"]["__module__"] == "fcca_mj.policy", "the zip no longer tests the old path"
         assert type(load_policy(reward / "policy.zip").policy) is CTDEPolicy
 
 
