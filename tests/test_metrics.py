@@ -52,11 +52,12 @@ def test_time_breakdown_counts_the_same_successes_and_times_as_the_protocol(monk
 
     monkeypatch.syspath_prepend(str(Path(__file__).resolve().parents[1] / "benchmarks"))
     breakdown = importlib.import_module("time_breakdown").breakdown
+    cfg = load_scenario("complex")
     got = breakdown("scripted", seed=0, episodes=12, n_envs=8)  # two batches, the second one partial
-    report = evaluate(load_scenario("complex"), "planar", controller_actor(make_controller("scripted")),
-                      "scripted", [0], 12, progress=False)
+    report = evaluate(cfg, "planar", controller_actor(make_controller("scripted")), "scripted", [0], 12,
+                      progress=False)
     assert got["successes"] == round(report["metrics"]["success_rate"] * 12) > 0
     assert abs(got["time_s"] - report["metrics"]["avg_time_s"]) < 1e-9
     # a robot stops within the goal tolerance, so it drives at least the straight line less that
-    assert got["path_m"] >= got["straight_m"] - load_scenario("complex").goal_tolerance
-    assert 0 < got["speed_m_s"] <= load_scenario("complex").max_speed + 1e-9
+    assert got["path_m"] >= got["straight_m"] - cfg.goal_tolerance
+    assert 0 < got["speed_m_s"] <= cfg.max_speed + 1e-9
