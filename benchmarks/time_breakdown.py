@@ -12,6 +12,7 @@ its goal tolerance, and the final approach (from the first decision at which eve
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
 import numpy as np
 
@@ -22,15 +23,18 @@ from fcca_mj.task.scenario import episode_seed, load_scenario
 
 NEAR = 1.0  # [m] every robot this close to its goal starts the final approach
 ORCA_MARGIN = 0.1  # the tuned ORCA-F of the results tables
+CONTROLLERS = ("orca-f", "apf", "scripted")
 
 
 def make_actor(name: str):
-    if name.endswith(".zip"):
-        from fcca_mj.rl.train import load_policy
+    if name in CONTROLLERS:
+        kwargs = {"safety_margin": ORCA_MARGIN} if name == "orca-f" else {}
+        return controller_actor(make_controller(name, **kwargs))
+    if not name.endswith(".zip") or not Path(name).is_file():
+        raise ValueError(f"method {name!r}: give an existing policy.zip or one of {', '.join(CONTROLLERS)}")
+    from fcca_mj.rl.train import load_policy
 
-        return policy_actor(load_policy(name))
-    kwargs = {"safety_margin": ORCA_MARGIN} if name == "orca-f" else {}
-    return controller_actor(make_controller(name, **kwargs))
+    return policy_actor(load_policy(name))
 
 
 def breakdown(name: str, seed: int, episodes: int, n_envs: int = 32) -> dict:
@@ -61,6 +65,8 @@ def breakdown(name: str, seed: int, episodes: int, n_envs: int = 32) -> dict:
             done |= term | trunc
         for i in np.flatnonzero(success):
             rows.append((ended_at[i], straight[i], path[i], speed_sum[i] / speed_n[i], ended_at[i] - near_at[i]))
+    if not rows:
+        raise ValueError(f"method {name!r}: no successful episode in episodes 0-{episodes - 1} of seed {seed}")
     time, straight, path, speed, final = np.mean(rows, axis=0)
     return {"method": name, "successes": len(rows), "time_s": time, "straight_m": straight, "path_m": path,
             "speed_m_s": speed, "final_approach_s": final}
@@ -74,8 +80,13 @@ def main() -> None:
     args = ap.parse_args()
     print("| method | successes | time [s] | straight line [m] | path [m] | speed [m/s] | final approach [s] |")
     print("|---|---|---|---|---|---|---|")
+    if args.episodes < 1:
+        ap.error("--episodes must be at least 1")
     for name in args.methods:
-        r = breakdown(name, args.seed, args.episodes)
+        try:
+            r = breakdown(name, args.seed, args.episodes)
+        except ValueError as err:
+            ap.error(str(err))
         print(f"| {r['method']} | {r['successes']} | {r['time_s']:.2f} | {r['straight_m']:.2f} | {r['path_m']:.2f} "
               f"| {r['speed_m_s']:.3f} | {r['final_approach_s']:.2f} |")
 

@@ -61,3 +61,17 @@ def test_time_breakdown_counts_the_same_successes_and_times_as_the_protocol(monk
     # a robot stops within the goal tolerance, so it drives at least the straight line less that
     assert got["path_m"] >= got["straight_m"] - cfg.goal_tolerance
     assert 0 < got["speed_m_s"] <= cfg.max_speed + 1e-9
+
+
+def test_time_breakdown_names_a_method_it_cannot_run(monkeypatch, capsys):
+    import importlib
+    import sys
+    from pathlib import Path
+
+    monkeypatch.syspath_prepend(str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    main = importlib.import_module("time_breakdown").main
+    monkeypatch.setattr(sys, "argv", ["time_breakdown.py", "orca"])
+    with pytest.raises(SystemExit) as exit_info:
+        main()
+    assert exit_info.value.code == 2
+    assert "method 'orca': give an existing policy.zip or one of orca-f, apf, scripted" in capsys.readouterr().err
