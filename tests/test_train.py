@@ -398,6 +398,48 @@ def test_bounded_mean_keeps_the_mean_action_inside_the_clip_and_survives_save_an
             assert torch.allclose(actor(obs["agent"], obs["obstacles"], obs["obstacle_mask"]), mean.clamp(-1, 1))
 
 
+def test_value_norm_learns_the_returns_scale_and_takes_the_value_loss_in_normalized_units(tmp_path):
+    import torch
+    import torch.nn.functional as F
+
+    from fcca_mj.rl.train import build_model
+    from fcca_mj.rl.value_norm import ValueNorm, value_normalizer
+    from fcca_mj.task.env import FCCAVecEnv
+
+    norm = ValueNorm()
+    assert norm.stats() == (0.0, 1.0)  # the identity before any return is seen
+    rng = np.random.default_rng(0)
+    batches = [rng.normal(-6.0, 2.0, size=4096) for _ in range(3)]
+    for batch in batches:
+        norm.update(batch)
+    mean, var = norm.stats()
+    seen = np.concatenate(batches)
+    assert abs(mean - seen.mean()) < 1e-3 and abs(var - seen.var()) < 1e-2 * seen.var()
+    # SB3's value loss in raw units, divided by the variance (ValueNormPPO), is the loss in normalized units
+    linear = torch.nn.Linear(4, 1)
+    head = torch.nn.Sequential(linear, norm)
+    latent, returns = torch.randn(64, 4), torch.as_tensor(rng.normal(-6.0, 2.0, size=(64, 1)), dtype=torch.float32)
+    raw = F.mse_loss(returns, head(latent)) / var
+    normalized = F.mse_loss((returns - mean) / var ** 0.5, linear(latent))
+    assert torch.allclose(raw, normalized, rtol=1e-4)
+
+    env = FCCAVecEnv("open", n_envs=2, seed=0)
+    cfg = make_config(encoder="deepset", value_norm=True, n_envs=2, n_steps=64, batch_size=128, n_epochs=1)
+    model = build_model(cfg, env)
+    model.learn(total_timesteps=2 * 64 * env.n_agents)  # one rollout, one update
+    stats = value_normalizer(model.policy).stats()
+    returns = model.rollout_buffer.returns
+    assert stats[0] == pytest.approx(returns.mean(), rel=1e-6) and stats[1] == pytest.approx(returns.var(), rel=1e-4)
+    assert model.vf_coef == 0.5  # SB3's coefficient is back after the update
+    model.save(tmp_path / "p.zip")
+    loaded = load_policy(tmp_path / "p.zip")  # the statistics travel in policy.zip
+    assert value_normalizer(loaded.policy).stats() == stats
+    obs = {k: torch.as_tensor(v) for k, v in env.reset().items()}
+    with torch.no_grad():
+        assert torch.allclose(loaded.policy.predict_values(obs), model.policy.predict_values(obs))
+    assert value_normalizer(build_model(make_config(encoder="deepset"), env).policy) is None
+
+
 def test_a_policy_trained_without_obstacles_evaluates_where_there_are_some(tiny_policy):
     """Deterministic evaluation runs the actor alone: the critic's state size (per obstacle count) does not matter."""
     model = load_policy(tiny_policy)

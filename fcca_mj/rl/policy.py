@@ -27,6 +27,7 @@ from stable_baselines3.common.policies import ActorCriticPolicy
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from torch import nn
 
+from fcca_mj.rl.value_norm import ValueNorm
 from fcca_mj.task.actions import HEADING_ANGLES, HEADINGS, SPEED_FRACTIONS
 from fcca_mj.task.observe import (ACTOR_INPUTS, AGENT_GOAL, AGENT_VELOCITY, GOAL_DISTANCE_FEATURE, NEAR_SCALE,
                                   OBSTACLE_VELOCITY)
@@ -154,26 +155,31 @@ class CTDEPolicy(ActorCriticPolicy):
     `rewards/progress`): then nearly every sample clips to the same corner and the robot can no longer
     explore a sideways step. A bounded mean keeps the samples spread across the box (measured: no gain
     in success by itself; docs/training.md).
+
+    `value_norm=True` follows the value head with a `ValueNorm` (train with `ValueNormPPO`).
     """
 
     def __init__(self, observation_space, action_space, lr_schedule, bounded_mean: bool = False,
-                 stop_radius: float = 0.3, **kwargs):
+                 stop_radius: float = 0.3, value_norm: bool = False, **kwargs):
         kwargs.setdefault("features_extractor_class", CTDEExtractor)
         kwargs.setdefault("share_features_extractor", True)
         if bounded_mean and not isinstance(action_space, spaces.Box):
             raise ValueError("bounded_mean applies to the continuous action space only")
         self.bounded_mean = bounded_mean
         self.stop_radius = stop_radius  # discrete actions: the goal tolerance inside which a robot stops
+        self.value_norm = value_norm
         super().__init__(observation_space, action_space, lr_schedule, **kwargs)
 
     def _build(self, lr_schedule) -> None:
         super()._build(lr_schedule)
         if self.bounded_mean:  # the same Linear (already in the optimizer) followed by tanh
             self.action_net = nn.Sequential(self.action_net, nn.Tanh())
+        if self.value_norm:  # the value head's Linear then speaks normalized units (`value_norm`)
+            self.value_net = nn.Sequential(self.value_net, ValueNorm())
 
     def _get_constructor_parameters(self) -> dict:
         return {**super()._get_constructor_parameters(), "bounded_mean": self.bounded_mean,
-                "stop_radius": self.stop_radius}
+                "stop_radius": self.stop_radius, "value_norm": self.value_norm}
 
     def _build_mlp_extractor(self) -> None:
         fx = self.features_extractor

@@ -30,6 +30,7 @@ from fcca_mj.rl.callbacks import (ActorFreeze, Checkpoint, Curriculum, EpisodeSt
 from fcca_mj.rl.evaluate import evaluate, policy_actor, write_json_atomic
 from fcca_mj.rl.policy import CTDEPolicy
 from fcca_mj.rl.policy_files import copy_policy, save_policy
+from fcca_mj.rl.value_norm import ValueNormPPO
 from fcca_mj.run_lock import RunLock
 from fcca_mj.run_state import StatusHeartbeat, check_start, write_status
 from fcca_mj.task.env import FCCAVecEnv
@@ -103,12 +104,12 @@ def build_model(cfg: TrainConfig, env) -> PPO:
     """The PPO model of a training config (also the one `imitate` fits, so its policy.zip warm-starts `train`)."""
     policy_kwargs = {"features_extractor_kwargs": {"encoder": cfg.encoder, "critic_input": cfg.critic_input,
                                                    "obstacle_context": cfg.obstacle_context, "hidden": cfg.hidden},
-                     "bounded_mean": cfg.tanh_mean}
+                     "bounded_mean": cfg.tanh_mean, "value_norm": cfg.value_norm}
     if cfg.action_space == "continuous":
         policy_kwargs["log_std_init"] = cfg.log_std_init
     else:
         policy_kwargs["stop_radius"] = load_scenario(cfg.scenario).goal_tolerance
-    return PPO(CTDEPolicy, env, learning_rate=learning_rate(cfg), n_steps=cfg.n_steps,
+    return ValueNormPPO(CTDEPolicy, env, learning_rate=learning_rate(cfg), n_steps=cfg.n_steps,
                batch_size=cfg.batch_size, n_epochs=cfg.n_epochs, gamma=cfg.gamma, gae_lambda=cfg.gae_lambda,
                clip_range=cfg.clip_range, ent_coef=cfg.ent_coef, max_grad_norm=cfg.max_grad_norm,
                target_kl=cfg.target_kl, policy_kwargs=policy_kwargs,
@@ -188,7 +189,7 @@ def _train(cfg: TrainConfig, run: Path, scenario, reward_fn, resume: bool, progr
         vec.task.set_curriculum(cfg.curriculum, state.get("curriculum_level", vec.task.levels))
         env = VecNormalize.load(str(run / "checkpoints" / "vecnormalize.pkl"), vec)
         # the schedule comes from the config, not the checkpoint: a larger budget moves the ramp's end to it
-        model = PPO.load(run / "checkpoints" / "policy.zip", env=env, device="cpu",
+        model = ValueNormPPO.load(run / "checkpoints" / "policy.zip", env=env, device="cpu",
                          custom_objects=_loaded_objects(learning_rate(cfg)))
         start = state["env_steps"]
     else:
