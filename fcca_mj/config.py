@@ -77,7 +77,7 @@ class TrainConfig(BaseModel):
     obstacle_context: bool = Field(False, description="the obstacle encoder sees, with every obstacle, the agent's own "
                                    "goal and velocity and the obstacle's velocity relative to it (see ActorEncoder)")
     hidden: int = Field(128, gt=0, description="width of the actor's layers (the paper's 128)")
-    value_norm: bool = Field(False, description="MAPPO's value normalization: the critic learns returns in units "
+    value_norm: bool = Field(True, description="MAPPO's value normalization: the critic learns returns in units "
                              "of their running mean and std (the reward is normalized either way)")
     bounded_mean: bool = Field(True, description="tanh on the policy's mean action, so it cannot drift past the "
                                "env's [-1, 1] clip where every sample becomes the same action (see CTDEPolicy); "

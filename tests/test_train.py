@@ -176,13 +176,13 @@ def test_the_learning_rate_holds_then_falls_to_the_final_rate_over_the_annealed_
     assert [whole(p) for p in (1.0, 0.5, 0.0)] == [5e-4, 2.5e-4, 0.0]
 
 
-def test_a_run_saved_before_the_schedule_fields_resumes_with_the_rate_it_ran_with(tmp_path):
+def test_a_run_saved_before_the_schedule_fields_resumes_as_it_ran(tmp_path):
     from fcca_mj.rl.train import _resumed_config
 
     for saved, expected in (({}, None), ({"final_learning_rate": None}, None), ({"final_learning_rate": 0.0}, 0.0)):
         (tmp_path / "config.json").write_text(json.dumps({"total_steps": 1000, **saved}))
         cfg = _resumed_config(tmp_path, make_config(total_steps=1000))
-        assert (cfg.final_learning_rate, cfg.anneal_fraction) == (expected, 1.0), saved
+        assert (cfg.final_learning_rate, cfg.anneal_fraction, cfg.value_norm) == (expected, 1.0, False), saved
 
 
 def test_plateau_rule():
@@ -424,7 +424,7 @@ def test_value_norm_learns_the_returns_scale_and_takes_the_value_loss_in_normali
     assert torch.allclose(raw, normalized, rtol=1e-4)
 
     env = FCCAVecEnv("open", n_envs=2, seed=0)
-    cfg = make_config(encoder="deepset", value_norm=True, n_envs=2, n_steps=64, batch_size=128, n_epochs=1)
+    cfg = make_config(encoder="deepset", n_envs=2, n_steps=64, batch_size=128, n_epochs=1)
     model = build_model(cfg, env)
     model.learn(total_timesteps=2 * 64 * env.n_agents)  # one rollout, one update
     stats = value_normalizer(model.policy).stats()
@@ -437,7 +437,7 @@ def test_value_norm_learns_the_returns_scale_and_takes_the_value_loss_in_normali
     obs = {k: torch.as_tensor(v) for k, v in env.reset().items()}
     with torch.no_grad():
         assert torch.allclose(loaded.policy.predict_values(obs), model.policy.predict_values(obs))
-    assert value_normalizer(build_model(make_config(encoder="deepset"), env).policy) is None
+    assert value_normalizer(build_model(make_config(encoder="deepset", value_norm=False), env).policy) is None
 
 
 def test_a_policy_trained_without_obstacles_evaluates_where_there_are_some(tiny_policy):

@@ -158,6 +158,7 @@ def _resumed_config(run: Path, cfg: TrainConfig) -> TrainConfig:
         # a run saved before a schedule field existed goes on as it ran: constant, or annealed over the whole run
         saved.setdefault("final_learning_rate", None)
         saved.setdefault("anneal_fraction", 1.0)
+        saved.setdefault("value_norm", False)  # and one saved before value normalization, without it
     except FileNotFoundError:
         raise TrainError(f"--resume: {run} holds no run (no config.json); start one there without --resume"
                          ) from None
