@@ -1,6 +1,8 @@
 """Learning a policy for the task: the networks, training, imitation, evaluation and comparison.
 
 - `policy`: the shared CTDE policy (decentralized actor, centralized critic) and its deployable actor;
+- `value_norm`: MAPPO's value normalization, the value head's running return statistics and the PPO
+  that takes its value loss in their units;
 - `policy_files`: a policy on disk (`policy.zip` and `vecnormalize.pkl`), saved and copied together;
 - `callbacks`: the callbacks of a training run, one concern each;
 - `train`: PPO with one policy shared by all robots, the plateau stopping rule, `load_policy`;
