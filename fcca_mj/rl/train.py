@@ -110,10 +110,10 @@ def build_model(cfg: TrainConfig, env) -> PPO:
     else:
         policy_kwargs["stop_radius"] = load_scenario(cfg.scenario).goal_tolerance
     return ValueNormPPO(CTDEPolicy, env, learning_rate=learning_rate(cfg), n_steps=cfg.n_steps,
-               batch_size=cfg.batch_size, n_epochs=cfg.n_epochs, gamma=cfg.gamma, gae_lambda=cfg.gae_lambda,
-               clip_range=cfg.clip_range, ent_coef=cfg.ent_coef, max_grad_norm=cfg.max_grad_norm,
-               target_kl=cfg.target_kl, policy_kwargs=policy_kwargs,
-               seed=cfg.seed, device="cpu", verbose=0)
+                        batch_size=cfg.batch_size, n_epochs=cfg.n_epochs, gamma=cfg.gamma,
+                        gae_lambda=cfg.gae_lambda, clip_range=cfg.clip_range, ent_coef=cfg.ent_coef,
+                        max_grad_norm=cfg.max_grad_norm, target_kl=cfg.target_kl, policy_kwargs=policy_kwargs,
+                        seed=cfg.seed, device="cpu", verbose=0)
 
 
 def train(cfg: TrainConfig, out: str | Path, resume: bool = False, progress: bool = True,
@@ -191,7 +191,7 @@ def _train(cfg: TrainConfig, run: Path, scenario, reward_fn, resume: bool, progr
         env = VecNormalize.load(str(run / "checkpoints" / "vecnormalize.pkl"), vec)
         # the schedule comes from the config, not the checkpoint: a larger budget moves the ramp's end to it
         model = ValueNormPPO.load(run / "checkpoints" / "policy.zip", env=env, device="cpu",
-                         custom_objects=_loaded_objects(learning_rate(cfg)))
+                                  custom_objects=_loaded_objects(learning_rate(cfg)))
         start = state["env_steps"]
     else:
         model = build_model(cfg, VecNormalize(vec, norm_obs=False, norm_reward=True, gamma=cfg.gamma))

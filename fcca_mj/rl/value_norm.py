@@ -1,13 +1,13 @@
 """Value normalization (MAPPO's ValueNorm, Yu et al. 2022): the critic learns returns in units of their
 running mean and standard deviation.
 
-The reward is already scaled by VecNormalize, but the returns' offset still moves as the team learns (a
-team that crashes early and one that drives to the goal collect returns far apart), and a value head in
-raw units has to chase it. With `value_norm`, the value head's last layer is followed by `ValueNorm`,
-which maps its output from normalized units back to returns, so SB3's rollout collection and GAE see
-returns as before. `ValueNormPPO` updates the running statistics from each rollout's returns before
-the update and divides the value loss by their variance, which makes SB3's loss exactly the loss in
-normalized units: mse(R, mu + sigma v) / sigma^2 = mse((R - mu) / sigma, v).
+VecNormalize already scales the reward by a running std of the discounted return; this also puts the
+value head's own targets in units of the returns seen so far (about zero mean, unit variance). The
+value head's last layer is followed by `ValueNorm`, which maps its output from normalized units back
+to returns, so SB3's rollout collection and GAE see returns as before. `ValueNormPPO` updates the
+running statistics from each rollout's returns before the update and divides the value loss by their
+variance, which makes SB3's loss exactly the loss in normalized units:
+mse(R, mu + sigma v) / sigma^2 = mse((R - mu) / sigma, v).
 """
 
 from __future__ import annotations
