@@ -26,18 +26,18 @@ class ValueNorm(nn.Module):
     identity. The statistics are buffers, so policy.zip and the checkpoints keep them.
     """
 
-    def __init__(self, beta: float = 0.99999, epsilon: float = 1e-5, min_var: float = 1e-2):
+    def __init__(self, beta: float = 0.99999, min_var: float = 1e-2):
         super().__init__()
-        self.beta, self.epsilon, self.min_var = beta, epsilon, min_var
+        self.beta, self.min_var = beta, min_var
         self.register_buffer("running_mean", torch.zeros((), dtype=torch.float64))
         self.register_buffer("running_mean_sq", torch.zeros((), dtype=torch.float64))
         self.register_buffer("debiasing", torch.zeros((), dtype=torch.float64))
 
     def stats(self) -> tuple[float, float]:
         """(mean, variance) of the returns seen so far; (0, 1) before any."""
-        if self.debiasing.item() == 0.0:
+        weight = self.debiasing.item()  # 1 - beta after the first update, then growing
+        if weight == 0.0:
             return 0.0, 1.0
-        weight = max(self.debiasing.item(), self.epsilon)
         mean = self.running_mean.item() / weight
         return mean, max(self.running_mean_sq.item() / weight - mean ** 2, self.min_var)
 
