@@ -9,7 +9,7 @@ from pathlib import Path
 
 from fcca_mj import __version__
 from fcca_mj.cli_options import add_model_options, given, option_of
-from fcca_mj.config import TrainConfig, TrainError, TuneConfig, make_config
+from fcca_mj.config import DEFAULT_TARGETS, TrainConfig, TrainError, TuneConfig, make_config
 
 
 class CLIError(Exception):
@@ -105,13 +105,13 @@ def cmd_eval(args) -> int:
 
 
 # -- train --------------------------------------------------------------------------------------------
-def _parse_sets(items: list[str] | None, flag: str = "--set") -> dict:
+def _parse_sets(items: list[str] | None, flag: str = "--set", example: str = "n_epochs=5") -> dict:
     """KEY=VALUE pairs; VALUE is read as JSON where it parses (numbers, true/false), else as a string."""
     out = {}
     for item in items or []:
         key, sep, value = item.partition("=")
         if not sep or not key:
-            raise CLIError(f"{flag} {item!r}: expected KEY=VALUE, e.g. {flag} n_epochs=5")
+            raise CLIError(f"{flag} {item!r}: expected KEY=VALUE, e.g. {flag} {example}")
         try:
             out[key] = json.loads(value)
         except json.JSONDecodeError:
@@ -206,8 +206,9 @@ def cmd_scenario_show(args) -> int:
 
 
 # -- tune / report ------------------------------------------------------------------------------------
-# every TuneConfig field is a `tune` option but the two override dicts, which --train/--warm-train KEY=VALUE fill
-TUNE_FIELDS = tuple(name for name in TuneConfig.model_fields if name not in ("train_overrides", "warm_train_overrides"))
+# every TuneConfig field is a `tune` option but the dicts, which --train/--warm-train/--target KEY=VALUE fill
+TUNE_FIELDS = tuple(name for name in TuneConfig.model_fields
+                    if name not in ("train_overrides", "warm_train_overrides", "targets"))
 
 
 EXIT_WAITING = 3  # `tune --designer manual`: a request is written out and waits for its reply
@@ -221,6 +222,11 @@ def cmd_tune(args) -> int:
     # None where the flag is not given
     options["train_overrides"] = _parse_sets(args.train, flag="--train") or None
     options["warm_train_overrides"] = _parse_sets(args.warm_train, flag="--warm-train") or None
+    # --target changes the default levels one by one; --no-targets states none
+    targets = _parse_sets(args.target, flag="--target", example="formation_error=0.05")
+    if args.no_targets and targets:
+        raise CLIError("--no-targets does not go with --target (it states no target levels)")
+    options["targets"] = {} if args.no_targets else ({**DEFAULT_TARGETS, **targets} if targets else None)
     try:
         if args.resume:
             path = Path(args.resume)
@@ -418,6 +424,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--warm-train", action="append", default=None, metavar="KEY=VALUE",
                    help="an override for the iterations that warm-start from the last chosen version, over --train, "
                         "e.g. --warm-train learning_rate=1e-4; repeatable")
+    p.add_argument("--target", action="append", default=None, metavar="METRIC=LEVEL",
+                   help="the level at which the designer's prompt calls a metric's requirement met, over the "
+                        f"defaults ({', '.join(f'{k}={v:g}' for k, v in DEFAULT_TARGETS.items())}), e.g. "
+                        "--target formation_error=0.05; repeatable")
+    p.add_argument("--no-targets", action="store_true", help="state no target levels in the designer's prompt")
     p.add_argument("--root", default=None, help="where <run>/ is written (default: $FCCA_REWARDS_DIR or runs/tune)")
     p.add_argument("--resume", default=None, metavar="RUN_DIR", help="continue a stopped run where it stopped "
                    "(e.g. runs/tune/<run>)")

@@ -9,6 +9,7 @@ re-export their config, so `from fcca_mj.rl.train import TrainConfig` works too.
 
 from __future__ import annotations
 
+import math
 import os
 import re
 from typing import Literal
@@ -16,6 +17,7 @@ from typing import Literal
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, ValidationInfo, field_validator
 
 from fcca_mj import REWARDS, shipped
+from fcca_mj.task.metric_schema import REQUIREMENT
 
 DEFAULT_REWARD = "human"
 TIER_DESCRIPTION = ("simulation tier; planar: the rigid-body model policies train and are scored on; wheeled: "
@@ -161,6 +163,11 @@ def make_config(**kwargs) -> TrainConfig:
 # keys of TrainConfig that the loop sets itself (not allowed in train_overrides)
 LOOP_KEYS = frozenset({"reward", "scenario", "tier", "total_steps", "seed", "init_from"})
 _RUN_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]*$")
+# the levels at which the designer's prompt calls each requirement met: the paper's 95 % success; at most 3 %
+# collisions and one robot-step per episode inside a hazard zone; a triangle tighter than the human reward's
+# (mean f 0.034 with the default recipe); faster than tuned ORCA-F (11.42 s)
+DEFAULT_TARGETS = {"collision_rate": 0.03, "hazard_steps": 1.0, "formation_error": 0.03, "success_rate": 0.95,
+                   "avg_time_s": 11.4}
 
 
 class TuneError(ValueError):
@@ -214,6 +221,10 @@ class TuneConfig(BaseModel):
     warm_train_overrides: dict = Field(
         default_factory=dict, description="TrainConfig fields for the iterations that warm-start from the last "
         "chosen version, over train_overrides: e.g. a lower learning_rate to fine-tune rather than retrain")
+    targets: dict[str, float] = Field(
+        default_factory=lambda: dict(DEFAULT_TARGETS), description="metric -> the level at which the designer's "
+        "prompt calls its requirement met (a bound in the metric's better direction); {}: no levels, as before "
+        "the option")
 
     @field_validator("run")
     @classmethod
@@ -221,6 +232,18 @@ class TuneConfig(BaseModel):
         if not _RUN_NAME.match(v):
             raise ValueError(f"run name {v!r}: use letters, digits, '.', '_' or '-' (it names a directory)")
         return v
+
+    @field_validator("targets")
+    @classmethod
+    def _targets(cls, v: dict) -> dict:
+        bad = sorted(set(v) - REQUIREMENT.keys())
+        if bad:
+            raise ValueError(f"no requirement is measured by {', '.join(bad)}; set targets on "
+                             f"{', '.join(REQUIREMENT)}")
+        infinite = sorted(k for k, x in v.items() if not math.isfinite(x))
+        if infinite:
+            raise ValueError(f"the target of {', '.join(infinite)} must be a finite number")
+        return dict(v)
 
     @field_validator("train_overrides", "warm_train_overrides")
     @classmethod

@@ -12,7 +12,7 @@ import pytest
 
 from fcca_mj import REWARDS
 from fcca_mj.cli import build_parser, main
-from fcca_mj.config import TrainConfig, TuneConfig
+from fcca_mj.config import DEFAULT_TARGETS, TrainConfig, TuneConfig
 from fcca_mj.task.scenario import ScenarioConfig, ScenarioError, episode_seed, load_scenario
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -123,7 +123,7 @@ def test_episode_seed_refuses_indices_that_alias_other_seeds():
 # the config fields each command has an option for: train all of TrainConfig, tune all of TuneConfig but the two
 # override dicts (--train and --warm-train KEY=VALUE fill those)
 EXPOSED = {"train": (TrainConfig, set(TrainConfig.model_fields)),
-           "tune": (TuneConfig, set(TuneConfig.model_fields) - {"train_overrides", "warm_train_overrides"})}
+           "tune": (TuneConfig, set(TuneConfig.model_fields) - {"train_overrides", "warm_train_overrides", "targets"})}
 
 
 def _help(capsys, command: str) -> str:
@@ -188,3 +188,10 @@ def test_tune_options_reach_the_config(tmp_path, monkeypatch):
              "train_scenario": "dense", "workers": 2, "warm_start_min_success": 0.0,
              "train_overrides": {"n_envs": 4}, "warm_train_overrides": {"learning_rate": 1e-4}}
     assert seen[0].model_dump() == {**TuneConfig(run="demo").model_dump(), **given}
+    # --target changes one default level; --no-targets states none; the two together are refused
+    assert main(["tune", "--run", "t", "--target", "formation_error=0.05", "--root", str(tmp_path)]) == 0
+    assert seen[1].targets == {**DEFAULT_TARGETS, "formation_error": 0.05}
+    assert main(["tune", "--run", "t", "--no-targets", "--root", str(tmp_path)]) == 0
+    assert seen[2].targets == {}
+    assert main(["tune", "--run", "t", "--no-targets", "--target", "success_rate=0.9"]) == 2
+    assert main(["tune", "--run", "t", "--target", "episodes=10"]) == 2  # no requirement is measured by it

@@ -155,7 +155,8 @@ def test_the_whole_loop_through_saved_replies(tmp_path, monkeypatch, capsys):
     assert run["designer"] == {"name": "manual", "model": "web chat, model X", "is_llm": True}
     first = run["waiting"]
     assert [(w["iteration"], w["candidate"]) for w in first] == [(0, 0), (0, 1)]
-    initial = render_prompt(DesignRequest.initial(scenario=load_scenario("simple")))
+    initial = render_prompt(DesignRequest.initial(scenario=load_scenario("simple"), targets=cfg.targets))
+    assert "- requirement 2: formation_error <= 0.03" in initial  # the default target levels are stated
     assert [Path(w["prompt"]).read_text() for w in first] == [initial, initial]
     out = capsys.readouterr().out
     assert first[0]["response"] in out and f"fcca-mj tune --resume {run_dir}" in out
@@ -189,6 +190,8 @@ def test_the_whole_loop_through_saved_replies(tmp_path, monkeypatch, capsys):
     feedback = run["waiting"]
     assert [(w["iteration"], w["candidate"]) for w in feedback] == [(1, 0), (1, 1)]
     assert "History of all earlier iterations" in Path(feedback[0]["prompt"]).read_text()
+    assert "| success_rate |" in Path(feedback[0]["prompt"]).read_text() and ": not met |" in Path(
+        feedback[0]["prompt"]).read_text()
 
     # 5. an empty file and a reply that calls open(): repair prompts again; iteration 0 is not redone
     answer(feedback[0], BAD["empty_file"][0])

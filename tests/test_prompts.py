@@ -71,6 +71,30 @@ def test_task_prompt_has_the_priorities_and_the_scenario_numbers():
         assert s in text, s
 
 
+def test_target_levels_are_stated_by_requirement_and_marked_in_the_metrics():
+    targets = {"formation_error": 0.03, "collision_rate": 0.03, "hazard_steps": 1.0, "success_rate": 0.95,
+               "avg_time_s": 11.4}
+    text = prompts.task_prompt(targets=targets)
+    lines = ["- requirement 1: collision_rate <= 0.03, hazard_steps <= 1", "- requirement 2: formation_error <= 0.03",
+             "- requirement 3: success_rate >= 0.95", "- requirement 5: avg_time_s <= 11.4"]
+    order = [text.index(line) for line in lines]
+    assert order == sorted(order) and text.index("5. Take the shortest time") < order[0]
+    assert prompts.task_prompt(targets={}) == prompts.task_prompt()  # none set: the task as before the option
+    assert "target level" not in prompts.task_prompt()
+
+    table = prompts.metrics_table({"success_rate": 0.97, "collision_rate": 0.04, "formation_error": 0.03,
+                                   "avg_time_s": None, "avg_accel": 0.5}, targets)
+    assert "| metric | value | target | meaning |" in table
+    assert "| success_rate | 0.97 | >= 0.95: met |" in table and "| collision_rate | 0.04 | <= 0.03: not met |" in table
+    assert "| formation_error | 0.03 | <= 0.03: met |" in table  # the level itself counts as met
+    assert "| avg_time_s | n/a | <= 11.4: not met |" in table  # no arrival: not met
+    assert "| avg_accel | 0.5 |  |" in table  # no target set
+    assert "target" not in prompts.metrics_table({"success_rate": 0.97})
+    fb = prompts.feedback_prompt(iteration=1, metrics={"success_rate": 0.97}, components=None, history=[],
+                                 reward_source="x = 1", targets=targets)
+    assert "| success_rate | 0.97 | >= 0.95: met |" in fb and lines[1] in fb
+
+
 def test_stage_prompts():
     initial = prompts.initial_prompt()
     assert "most convergent objective" in initial and "reaching the destination" in initial

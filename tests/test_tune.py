@@ -357,6 +357,7 @@ def test_a_version_that_never_succeeds_is_not_warm_started_from(tmp_path, monkey
     from fcca_mj import REWARDS
 
     assert resume_config(REWARDS / "scripted_demo").warm_start_min_success == 0.0  # older runs: as they ran
+    assert resume_config(REWARDS / "scripted_demo").targets == {}  # and with the prompt they were asked with
     tune(tiny_config(tmp_path, run="always", candidates=1, warm_start_min_success=0.0), root=tmp_path / "rewards",
          log=logs.append)
     assert init_from[("always", "iter_1")] == str(tmp_path / "rewards/always/iter_0/cand_0/policy.zip")

@@ -23,7 +23,7 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 from fcca_mj import PROMPTS
-from fcca_mj.task.metric_schema import DESIGNER_HISTORY, METRICS, metrics_of
+from fcca_mj.task.metric_schema import DESIGNER_HISTORY, METRICS, REQUIREMENT, metrics_of
 from fcca_mj.task.observe import prompt_context
 
 class PromptError(ValueError):
@@ -117,14 +117,46 @@ def _table(header: Sequence[str], rows: Sequence[Sequence]) -> str:
     return "\n".join(lines)
 
 
-def metrics_table(metrics: Mapping | None) -> str:
-    """The latest evaluation metrics as a markdown table (metric, value, meaning)."""
+def _bound(level: float, key: str) -> str:
+    """A target level as text, e.g. '>= 0.95' for success_rate."""
+    return f"{'>=' if METRICS[key].better == 'higher' else '<='} {fmt(float(level))}"
+
+
+def target_met(key: str, value, level: float) -> bool:
+    """Whether a metric's value reaches its target level (a missing value, e.g. no arrival's time, does not)."""
+    if value is None or (isinstance(value, float) and math.isnan(value)):
+        return False
+    return value >= level if METRICS[key].better == "higher" else value <= level
+
+
+def metrics_table(metrics: Mapping | None, targets: Mapping[str, float] | None = None) -> str:
+    """The latest evaluation metrics as a markdown table (metric, value, meaning), with a target column saying
+    which target levels are met where `targets` sets any."""
     if not metrics:
         return "(no metrics)"
     keys = [k for k in METRICS if k in metrics] + sorted(k for k in metrics if k not in METRICS)
-    rows = [(k, metrics[k], METRICS[k].meaning if k in METRICS else "") for k in keys
-            if not isinstance(metrics[k], (dict, list))]
-    return _table(("metric", "value", "meaning"), rows)
+    keys = [k for k in keys if not isinstance(metrics[k], (dict, list))]
+    meaning = {k: METRICS[k].meaning if k in METRICS else "" for k in keys}
+    if not targets:
+        return _table(("metric", "value", "meaning"), [(k, metrics[k], meaning[k]) for k in keys])
+    target = {k: f"{_bound(level, k)}: {'met' if target_met(k, metrics.get(k), level) else 'not met'}"
+              for k, level in targets.items()}
+    return _table(("metric", "value", "target", "meaning"),
+                  [(k, metrics[k], target.get(k, ""), meaning[k]) for k in keys])
+
+
+def targets_text(targets: Mapping[str, float] | None) -> str:
+    """The target levels of `task.md`, by requirement; "" where none are set."""
+    if not targets:
+        return ""
+    by_requirement: dict[int, list[str]] = {}
+    for key, level in targets.items():
+        by_requirement.setdefault(REQUIREMENT[key], []).append(f"{key} {_bound(level, key)}")
+    lines = [f"- requirement {r}: {', '.join(bounds)}" for r, bounds in sorted(by_requirement.items())]
+    return ("\nA requirement is met when the evaluation after training reaches every target level set for it:\n\n"
+            + "\n".join(lines)
+            + "\n\nOnce a requirement is met, work on the highest-priority one that is not, and keep every target "
+            "that is met.\n")
 
 
 def components_table(components: Mapping | None) -> str:
@@ -184,10 +216,13 @@ EPISODE_END = {
 }
 
 
-def task_values(scenario=None, reach_and_stay: bool = False) -> dict[str, object]:
-    """The numbers and episode rule of `task.md`, from a `ScenarioConfig` (default: the `complex` defaults).
+def task_values(scenario=None, reach_and_stay: bool = False,
+                targets: Mapping[str, float] | None = None) -> dict[str, object]:
+    """The numbers, episode rule and target levels of `task.md`, from a `ScenarioConfig` (default: the
+    `complex` defaults).
 
     reach_and_stay: training episodes go on after the team has arrived (`TrainConfig.end_on_success=False`).
+    targets: metric -> the level at which its requirement counts as met (`TuneConfig.targets`).
     """
     if scenario is None:
         from fcca_mj.task.scenario import ScenarioConfig
@@ -212,6 +247,7 @@ def task_values(scenario=None, reach_and_stay: bool = False) -> dict[str, object
         "hazard_distance": fmt(float(s.hazard_distance)),
         "goal_tolerance": fmt(float(s.goal_tolerance)),
         "episode_end": EPISODE_END[reach_and_stay].format(time_limit=fmt(float(s.time_limit)), n_steps=s.n_steps),
+        "targets": targets_text(targets),
     }
 
 
@@ -219,8 +255,8 @@ def system_prompt() -> str:
     return render("system")
 
 
-def task_prompt(scenario=None, reach_and_stay: bool = False) -> str:
-    return render("task", **task_values(scenario, reach_and_stay))
+def task_prompt(scenario=None, reach_and_stay: bool = False, targets: Mapping[str, float] | None = None) -> str:
+    return render("task", **task_values(scenario, reach_and_stay, targets))
 
 
 def observation_prompt() -> str:
@@ -232,15 +268,16 @@ def output_format_prompt() -> str:
     return render("output_format")
 
 
-def initial_prompt(scenario=None, reach_and_stay: bool = False) -> str:
+def initial_prompt(scenario=None, reach_and_stay: bool = False, targets: Mapping[str, float] | None = None) -> str:
     """Algorithm 1, first message: task, observation classes, output format; start from reaching the goal."""
-    return render("initial", task=task_prompt(scenario, reach_and_stay), observation=observation_prompt(),
+    return render("initial", task=task_prompt(scenario, reach_and_stay, targets), observation=observation_prompt(),
                   output_format=output_format_prompt())
 
 
 def feedback_prompt(*, iteration: int, metrics: Mapping | None, components: Mapping | None,
                     history: Sequence[Mapping] | None, reward_source: str, evaluation: str | None = None,
-                    scenario=None, reach_and_stay: bool = False, best: tuple[int, str] | None = None) -> str:
+                    scenario=None, reach_and_stay: bool = False, best: tuple[int, str] | None = None,
+                    targets: Mapping[str, float] | None = None) -> str:
     """Algorithm 2 feedback: metrics, component statistics, ALL earlier iterations, the requirements and the
     observation classes restated (each request is a new conversation, so nothing else tells the model what
     `obs` holds).
@@ -248,6 +285,7 @@ def feedback_prompt(*, iteration: int, metrics: Mapping | None, components: Mapp
     `evaluation` says what was evaluated (e.g. "20 episodes of the complex scenario"); default from metrics["episodes"].
     `best`: (iteration, code) of the best earlier version when the current one is worse. The prompt asks the
     model to keep what made an earlier version better, and the history table holds only its terms' weights.
+    `targets`: the levels at which each requirement counts as met, stated in the task and marked in the metrics.
     """
     if evaluation is None:
         n = (metrics or {}).get("episodes")
@@ -255,9 +293,9 @@ def feedback_prompt(*, iteration: int, metrics: Mapping | None, components: Mapp
     best_version = "" if best is None else "\n" + render("best_version", iteration=best[0],
                                                           reward_source=best[1].strip())
     return render("feedback", iteration=iteration, evaluation=evaluation, reward_source=reward_source.strip(),
-                  metrics_table=metrics_table(metrics), components_table=components_table(components),
+                  metrics_table=metrics_table(metrics, targets), components_table=components_table(components),
                   history_table=history_table(history), best_version=best_version,
-                  task=task_prompt(scenario, reach_and_stay), observation=observation_prompt(),
+                  task=task_prompt(scenario, reach_and_stay, targets), observation=observation_prompt(),
                   output_format=output_format_prompt())
 
 

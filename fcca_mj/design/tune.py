@@ -441,8 +441,8 @@ def design_request(cfg: TuneConfig, k: int, j: int, scenario, base: dict | None,
     # the prompt states the episode rule the candidate will be trained under
     reach_and_stay = not make_config(**cfg.train_overrides).end_on_success
     if base is None:  # iteration 0, or every earlier iteration failed: the initial request (Algorithm 1 start)
-        return dataclasses.replace(DesignRequest.initial(scenario=scenario, candidate=j, reach_and_stay=reach_and_stay),
-                                   iteration=k)
+        return dataclasses.replace(DesignRequest.initial(scenario=scenario, candidate=j, reach_and_stay=reach_and_stay,
+                                                         targets=cfg.targets), iteration=k)
     n = base["metrics"].get("episodes", cfg.eval_episodes)
     evaluation = f"{n} evaluation episodes of the {base['scenario']} scenario"
     if base["scenario"] != scenario.name:
@@ -454,7 +454,7 @@ def design_request(cfg: TuneConfig, k: int, j: int, scenario, base: dict | None,
     return DesignRequest.feedback(iteration=k, metrics=base["metrics"], history=[history_entry(r) for r in records],
                                   previous_source=base["reward_source"], components=base.get("components"),
                                   evaluation=evaluation, scenario=scenario, candidate=j,
-                                  reach_and_stay=reach_and_stay, best=shown_best)
+                                  reach_and_stay=reach_and_stay, best=shown_best, targets=cfg.targets)
 
 
 class DesignerOutage(TuneError):
@@ -906,5 +906,6 @@ def resume_config(run_dir: str | Path, **overrides) -> TuneConfig:
         raise TuneError(f"--resume: run.json holds the config; {', '.join(bad)} cannot change on resume "
                         f"(only {', '.join(sorted(allowed))})")
     run, _ = load_run(run_dir)
-    stored = {"warm_start_min_success": 0.0, **run["config"]}  # runs older than the option always warm-started
+    # runs older than these options always warm-started and stated no target levels
+    stored = {"warm_start_min_success": 0.0, "targets": {}, **run["config"]}
     return make_tune_config(**{**stored, **{k: v for k, v in overrides.items() if v is not None}})

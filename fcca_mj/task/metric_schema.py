@@ -108,6 +108,12 @@ DESIGNER_HISTORY = ("success_rate", "collision_rate", "timeout_rate", "hazard_in
 # bound (tune.SUCCESS_BOUND), hazard entries are the final tie-break before the lower candidate index
 SELECTION = ("success_rate", "collision_rate", "formation_error", "avg_time_s", "hazard_incidents")
 
+# the requirement of the designer's task (prompts/task.md, in its priority order) each metric measures: the
+# metrics a tuning run can set a target level on (`TuneConfig.targets`)
+REQUIREMENT = {"collision_rate": 1, "robot_collision_rate": 1, "obstacle_collision_rate": 1, "hazard_incidents": 1,
+               "hazard_steps": 1, "formation_error": 2, "formation_error_sum": 2, "success_rate": 3,
+               "timeout_rate": 3, "avg_accel": 4, "avg_time_s": 5}
+
 REQUIRED = tuple(m.key for m in _METRICS if m.required)
 SPREAD = tuple(m.key for m in _METRICS if m.spread)
 

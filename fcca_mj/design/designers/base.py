@@ -96,29 +96,32 @@ class DesignRequest:
             raise ValueError(f"DesignRequest.stage must be one of {STAGES}, not {self.stage!r}")
 
     @classmethod
-    def initial(cls, *, scenario=None, candidate: int = 0, reach_and_stay: bool = False) -> "DesignRequest":
+    def initial(cls, *, scenario=None, candidate: int = 0, reach_and_stay: bool = False,
+                targets: dict | None = None) -> "DesignRequest":
         """Algorithm 1, first ask: system prompt + `initial.md` (task, observation classes, output format).
 
-        reach_and_stay: training episodes go on after the team has arrived (the prompt says so)."""
+        reach_and_stay: training episodes go on after the team has arrived (the prompt says so).
+        targets: metric -> the level at which its requirement counts as met (the task states them)."""
         from fcca_mj.design.prompts import initial_prompt, system_prompt
 
         return cls(stage="initial", iteration=0, system=system_prompt(), candidate=candidate,
-                   messages=[{"role": "user", "content": initial_prompt(scenario, reach_and_stay)}])
+                   messages=[{"role": "user", "content": initial_prompt(scenario, reach_and_stay, targets)}])
 
     @classmethod
     def feedback(cls, *, iteration: int, metrics: dict | None, history: list[dict], previous_source: str,
                  components: dict | None = None, evaluation: str | None = None, scenario=None, candidate: int = 0,
                  conversation: list[dict] | None = None, reach_and_stay: bool = False,
-                 best: tuple[int, str] | None = None) -> "DesignRequest":
+                 best: tuple[int, str] | None = None, targets: dict | None = None) -> "DesignRequest":
         """Algorithm 2: `feedback.md` with the metrics, component statistics, ALL earlier iterations and the
-        requirements restated; `best` = (iteration, code) of a better earlier version, shown beside the current.
+        requirements restated; `best` = (iteration, code) of a better earlier version, shown beside the current;
+        `targets` as for `initial`, also marked met or not in the metrics table.
         By default a fresh conversation (the prompt restates everything, which keeps it bounded); pass
         `conversation` (ending with an assistant message) to continue an earlier chat."""
         from fcca_mj.design.prompts import feedback_prompt, system_prompt
 
         content = feedback_prompt(iteration=iteration, metrics=metrics, components=components, history=history,
                                   reward_source=previous_source, evaluation=evaluation, scenario=scenario,
-                                  reach_and_stay=reach_and_stay, best=best)
+                                  reach_and_stay=reach_and_stay, best=best, targets=targets)
         messages = [dict(m) for m in (conversation or [])] + [{"role": "user", "content": content}]
         return cls(stage="feedback", iteration=iteration, system=system_prompt(), messages=messages,
                    metrics=dict(metrics) if metrics else None, history=[dict(h) for h in history],
