@@ -106,9 +106,16 @@ def test_table_i_its_figure_and_the_tuning_log_show_their_columns(tmp_path):
     assert table_i + " | env steps |" in md
     assert "| state | " + " | ".join(x.label for x in metrics_of(S.CANDIDATES)) + " | reward |" in md
     assert "| 0.900 [" in md and "| 0.0691 | 8.0 | 11.40 | 0.512 | 1000 |" in md
-    fig = metrics_figure(records)
+    assert "| target level |" not in md  # a run that stated none
+    md = markdown(tmp_path, {**run, "config": {**cfg, "targets": {"success_rate": 0.95, "formation_error": 0.03}}},
+                  records, out=tmp_path)
+    assert "| target level | - | - | - | >= 0.950 | - | - | <= 0.0300 | - |" in md  # under its columns
+    fig = metrics_figure(records, targets={"formation_error": 0.03})
     shown = [ax for ax in fig.axes if ax.get_visible()]
     assert [ax.get_title() for ax in shown] == [x.title for x in metrics_of(S.TABLE_I_PLOT)]
+    drawn = {ax.get_title(): [line.get_ydata()[0] for line in ax.get_lines() if line.get_linestyle() == ":"]
+             for ax in shown}
+    assert drawn[METRICS["formation_error"].title] == [0.03] and drawn[METRICS["success_rate"].title] == []
     plt.close(fig)
     assert HEADER.split()[:4] == ["iter", "phase", "scenario", "chosen"]
     row = format_row(records[0])

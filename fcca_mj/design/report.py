@@ -185,6 +185,11 @@ def markdown(run_dir: Path, run: dict, records: list[dict], baseline: str | Path
         lines.append(_row([f"baseline `{Path(baseline).name}`", "-", base.get("scenario", "-"),
                            f"{base.get('episodes')} ep x seeds {base.get('seeds')}", *metric_cells(m, TABLE_I),
                            _fmt(base.get("env_steps"), 0)]))
+    targets = cfg.get("targets") or {}
+    if targets:  # the levels the designer's prompt called met
+        lines.append(_row(["target level", "-", "-", "-",
+                           *(f"{'>=' if METRICS[k].better == 'higher' else '<='} {METRICS[k].format(targets[k])}"
+                             if k in targets else "-" for k in TABLE_I), "-"]))
     best = best_record(records)
     if best is not None:
         success = METRICS["success_rate"].format(best["metrics"]["success_rate"])
@@ -211,14 +216,15 @@ def markdown(run_dir: Path, run: dict, records: list[dict], baseline: str | Path
     return "\n".join(lines)
 
 
-def plot_metrics(records: list[dict], out: Path, baseline: str | Path | None = None) -> None:
-    fig = metrics_figure(records, baseline)
+def plot_metrics(records: list[dict], out: Path, baseline: str | Path | None = None,
+                 targets: dict | None = None) -> None:
+    fig = metrics_figure(records, baseline, targets)
     fig.savefig(out, dpi=110)
     plt.close(fig)
 
 
-def metrics_figure(records: list[dict], baseline: str | Path | None = None):
-    """One panel per metric of TABLE_I_PLOT over the iterations."""
+def metrics_figure(records: list[dict], baseline: str | Path | None = None, targets: dict | None = None):
+    """One panel per metric of TABLE_I_PLOT over the iterations; `targets`: the run's target levels, drawn."""
     rows = math.ceil(len(TABLE_I_PLOT) / 3)
     fig, axes = plt.subplots(rows, 3, figsize=(13, 3.5 * rows), constrained_layout=True, squeeze=False)
     for ax in axes.flat[len(TABLE_I_PLOT):]:
@@ -260,6 +266,8 @@ def metrics_figure(records: list[dict], baseline: str | Path | None = None):
         elif base is not None:
             ax.text(0.02, 0.02, "baseline: no value" + (" (no successful episode)" if key == "avg_time_s" else ""),
                     transform=ax.transAxes, fontsize=8, color="0.3")
+        if key in (targets or {}):
+            ax.axhline(targets[key], color="tab:green", ls=":", lw=1.5, label="target level (stated in the prompt)")
         if switch is not None and switch > 0:
             ax.axvline(switch - 0.5, color="tab:red", ls=":", lw=1, label="Algorithm 1 -> 2")
         if metric.rate:
@@ -373,7 +381,7 @@ def write_report(run_dir: str | Path, baseline: str | Path | None = None, out: s
     tmp = paths["report"].with_name(".report.md.tmp")
     tmp.write_text(text, encoding="utf-8")
     tmp.replace(paths["report"])
-    plot_metrics(records, paths["metrics"], baseline)
+    plot_metrics(records, paths["metrics"], baseline, run["config"].get("targets"))
     missing = plot_reward_curves(records, paths["reward_curves"], baseline, run_dir)
     for line in missing:
         log(f"reward_curves.png: {line}")
