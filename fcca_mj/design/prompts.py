@@ -119,7 +119,7 @@ def _table(header: Sequence[str], rows: Sequence[Sequence]) -> str:
 
 def _bound(level: float, key: str) -> str:
     """A target level as text, e.g. '>= 0.95' for success_rate."""
-    return f"{'>=' if METRICS[key].better == 'higher' else '<='} {fmt(float(level))}"
+    return f"{METRICS[key].reaches} {fmt(float(level))}"
 
 
 def target_met(key: str, value, level: float) -> bool:

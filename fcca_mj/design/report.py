@@ -188,7 +188,7 @@ def markdown(run_dir: Path, run: dict, records: list[dict], baseline: str | Path
     targets = cfg.get("targets") or {}
     if targets:  # the levels the designer's prompt called met
         lines.append(_row(["target level", "-", "-", "-",
-                           *(f"{'>=' if METRICS[k].better == 'higher' else '<='} {METRICS[k].format(targets[k])}"
+                           *(f"{METRICS[k].reaches} {METRICS[k].format(targets[k])}"
                              if k in targets else "-" for k in TABLE_I), "-"]))
     best = best_record(records)
     if best is not None:

@@ -36,6 +36,11 @@ class Metric:
             return f"{100 * value:{sign}.{max(self.decimals - 2, 0)}f}"
         return f"{value:{sign}.{self.decimals}f}"
 
+    @property
+    def reaches(self) -> str:
+        """The comparison by which a value reaches a target level: '>=' where higher is better, else '<='."""
+        return ">=" if self.better == "higher" else "<="
+
     def heading(self, percent: bool = False) -> str:
         """The column header, with the unit a percent table adds."""
         return f"{self.label} [%]" if percent and self.rate else self.label
