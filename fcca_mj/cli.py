@@ -176,14 +176,27 @@ def cmd_imitate(args) -> int:
 
 
 # -- compare ------------------------------------------------------------------------------------------
-def cmd_compare(args) -> int:
-    from fcca_mj.rl.compare import compare, table_markdown, load_reports
+def _methods(groups: list[list[str]] | None) -> list[tuple[str, list[str]]]:
+    methods = []
+    for name, *paths in groups or ():
+        if name.endswith(".json"):
+            raise CLIError(f"--method {name}: the first value is the method's name, then its eval JSONs, "
+                           "e.g. --method human runs/evals/human_s0.json runs/evals/human_s1.json")
+        if not paths:
+            raise CLIError(f"--method {name}: no eval JSON; name one per training run after the method's name")
+        methods.append((name, paths))
+    return methods
 
+
+def cmd_compare(args) -> int:
+    from fcca_mj.rl.compare import compare, load_rows, table_markdown
+
+    methods = _methods(args.method)
     try:
-        compare(args.reports, args.out)
-    except ValueError as err:  # a report that fails the schema, or mixed scenarios
+        compare(args.reports, args.out, methods)
+    except ValueError as err:  # a report that fails the schema, mixed scenarios or protocols, nothing to compare
         raise CLIError(str(err)) from None
-    print(table_markdown(load_reports(args.reports)))
+    print(table_markdown(load_rows(args.reports, methods)))
     print(f"wrote {args.out}.md, {args.out}.json and {args.out}.png")
     return 0
 
@@ -442,7 +455,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_report)
 
     p = sub.add_parser("compare", help="several eval JSONs into the paper's Table II (markdown, JSON, bar chart)")
-    p.add_argument("reports", nargs="+", help="eval JSON files from `fcca-mj eval` / `rollout`")
+    p.add_argument("reports", nargs="*", help="eval JSON files from `fcca-mj eval` / `rollout`, a row each")
+    p.add_argument("--method", nargs="+", action="append", metavar=("NAME", "JSON"),
+                   help="one row for several training runs of a method (e.g. one per training seed), "
+                   "their mean ± std: --method human s0.json s1.json s2.json (repeatable; after the single rows)")
     p.add_argument("--out", default=str(Path("runs") / "comparison"),
                    help="output prefix: <out>.md, <out>.json, <out>.png (default: runs/comparison)")
     p.set_defaults(func=cmd_compare)
