@@ -111,6 +111,7 @@ def test_stage_prompts():
     assert "Iteration 2" in fb and "20 evaluation episodes" in fb
     assert "| success_rate | 0.55 |" in fb and "| avg_time_s | n/a |" in fb
     assert "| goal | 0.5 | 0.1 |" in fb and "| collision | -1.25 | n/a |" in fb
+    assert "components on the evaluation episodes" in fb  # where tune measures them, not "during training"
     assert "| 0 |" in fb and "goal=1" in fb and "goal, collision" in fb and "best \\| so far" in fb  # all of history
     assert "1. Avoid obstacles" in fb  # the requirements restated
     assert "class RewardObs" in fb and "min_obstacle_distance" in fb  # and what obs holds: a new chat knows nothing else
