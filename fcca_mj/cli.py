@@ -189,15 +189,15 @@ def _methods(groups: list[list[str]] | None) -> list[tuple[str, list[str]]]:
 
 
 def cmd_compare(args) -> int:
-    from fcca_mj.rl.compare import compare, load_rows, table_markdown
+    from fcca_mj.rl.compare import compare
 
-    methods = _methods(args.method)
     try:
-        compare(args.reports, args.out, methods)
+        compare(args.reports, args.out, _methods(args.method))
     except ValueError as err:  # a report that fails the schema, mixed scenarios or protocols, nothing to compare
         raise CLIError(str(err)) from None
-    print(table_markdown(load_rows(args.reports, methods)))
-    print(f"wrote {args.out}.md, {args.out}.json and {args.out}.png")
+    prefix = Path(args.out)
+    print(prefix.with_suffix(".md").read_text())
+    print(f"wrote {prefix.with_suffix('.md')}, {prefix.with_suffix('.json')} and {prefix.with_suffix('.png')}")
     return 0
 
 
