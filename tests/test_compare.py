@@ -86,3 +86,8 @@ def test_a_method_of_several_training_runs_is_one_row_of_their_mean_and_spread(t
     r = subprocess.run([sys.executable, "-m", "fcca_mj.cli", "compare", "--method", *paths], capture_output=True,
                        text=True)
     assert r.returncode == 2 and "the first value is the method's name" in r.stderr
+    r = subprocess.run([sys.executable, "-m", "fcca_mj.cli", "compare", "--method", "human"], capture_output=True,
+                       text=True)
+    assert r.returncode == 2 and "--method human: no eval JSON" in r.stderr
+    r = subprocess.run([sys.executable, "-m", "fcca_mj.cli", "compare"], capture_output=True, text=True)
+    assert r.returncode == 2 and "no eval JSON to compare" in r.stderr
