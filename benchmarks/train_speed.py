@@ -1,6 +1,6 @@
 """Training throughput at `fcca-mj train`'s default settings, against this machine's compute ceiling.
 
-    python benchmarks/train_speed.py [--iterations 8] [--set KEY=VALUE ...] [--out FILE]
+    python benchmarks/train_speed.py [--iterations 8] [--rounds 4] [--set KEY=VALUE ...] [--out FILE]
 
 End to end: PPO exactly as `fcca-mj train` builds it (same TrainConfig defaults, env, VecNormalize,
 callbacks left out), timed over `--iterations` rollout + update cycles after one warm-up cycle.
@@ -13,11 +13,20 @@ is the rate the update could reach if nothing else cost time, so
 
 is the share of the machine's compute the whole training loop turns into learning (1.0: the env,
 inference and bookkeeping are free). Prints one JSON object (and writes it to --out).
+
+The two are measured in `--rounds` alternating blocks (iterations, then a share of the ceiling's
+seconds, and again), because this machine's speed drifts by up to 1.5 times within minutes: measured
+one after the other, the ratio would compare two different machines. Each round's own numbers are in
+`rounds`; the top-level ones are over all rounds. `update_share` is the part of the end-to-end wall
+time spent in PPO's update (the rest is the rollout: env, inference, bookkeeping) and
+`update_vs_ceiling` the update's own rate against the ceiling, so the gap to a ratio of 1 splits into
+the two.
 """
 
 from __future__ import annotations
 
 import argparse
+import copy
 import json
 import time
 from pathlib import Path
@@ -36,9 +45,13 @@ from fcca_mj.task.scenario import load_scenario
 TARGETS = {"ceiling_ratio": 0.7, "env_steps_per_s": 2000.0}  # at the default settings, on a quiet machine
 
 
-def ceiling(model, n_epochs: int, batch_size: int, seconds: float) -> float:
-    """Sample-passes/s of forward + backward + optimizer step of model's policy on its last rollout."""
+def ceiling(model, n_epochs: int, batch_size: int, seconds: float) -> tuple[int, float]:
+    """(sample-passes, seconds) of forward + backward + optimizer steps of model's network on its last rollout.
+
+    The network and optimizer are put back afterwards, so the training measured around it is unchanged.
+    """
     policy, buf = model.policy, model.rollout_buffer
+    saved = copy.deepcopy((policy.state_dict(), policy.optimizer.state_dict()))
     data = next(buf.get(batch_size))  # one real minibatch (SB3 flattens and shuffles the buffer)
     obs, actions = data.observations, data.actions
     adv, returns, old_logp = data.advantages, data.returns, data.old_log_prob
@@ -56,16 +69,44 @@ def ceiling(model, n_epochs: int, batch_size: int, seconds: float) -> float:
             torch.nn.utils.clip_grad_norm_(policy.parameters(), 0.5)
             opt.step()
             passes += len(actions)
-    return passes / (time.perf_counter() - t0)
+    seconds = time.perf_counter() - t0
+    policy.load_state_dict(saved[0])
+    opt.load_state_dict(saved[1])
+    return passes, seconds
+
+
+def time_updates(model) -> list[float]:
+    """Wrap model.train (PPO's update) so each call adds its seconds to the returned one-item list."""
+    spent, update = [0.0], model.train
+
+    def timed() -> None:
+        t0 = time.perf_counter()
+        update()
+        spent[0] += time.perf_counter() - t0
+
+    model.train = timed
+    return spent
+
+
+def rates(agent_steps: int, wall: float, passes: int, seconds: float, n_epochs: int, n_agents: int) -> dict:
+    """End-to-end and ceiling rates of one stretch of measurement, and their ratio."""
+    agent_rate, ceiling_rate = agent_steps / wall, passes / seconds
+    return {"env_steps_per_s": agent_rate / n_agents, "agent_steps_per_s": agent_rate,
+            "ceiling_sample_passes_per_s": ceiling_rate, "ceiling_ratio": agent_rate * n_epochs / ceiling_rate,
+            "ceiling_env_steps_per_s": ceiling_rate / n_epochs / n_agents, "wall_s": wall,
+            "ceiling_passes": passes, "ceiling_s": seconds}
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--iterations", type=int, default=8, help="timed PPO iterations (rollout + update)")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="a TrainConfig field")
-    ap.add_argument("--ceiling-seconds", type=float, default=20.0)
+    ap.add_argument("--rounds", type=int, default=4, help="alternating blocks of iterations and ceiling")
+    ap.add_argument("--ceiling-seconds", type=float, default=20.0, help="the ceiling's time over all rounds")
     ap.add_argument("--out", default=None)
     args = ap.parse_args()
+    if not 1 <= args.rounds <= args.iterations:
+        ap.error(f"--rounds must be between 1 and --iterations ({args.iterations}), got {args.rounds}")
     cfg = make_config(**_parse_sets(args.set))
     torch.set_num_threads(cfg.threads)
 
@@ -75,18 +116,27 @@ def main() -> None:
     model = build_model(cfg, VecNormalize(vec, norm_obs=False, norm_reward=True, gamma=cfg.gamma))
     per_iteration = cfg.n_steps * vec.num_envs
     model.learn(total_timesteps=per_iteration)  # warm-up: allocations, first compile of kernels
-    t0 = time.perf_counter()
-    model.learn(total_timesteps=args.iterations * per_iteration, reset_num_timesteps=False)
-    wall = time.perf_counter() - t0
-    agent_steps = args.iterations * per_iteration / wall
-    passes = ceiling(model, cfg.n_epochs, cfg.batch_size, args.ceiling_seconds)
+    update_s = time_updates(model)
+    blocks = [len(b) for b in np.array_split(np.arange(args.iterations), args.rounds)]
+    rounds, updates = [], []
+    for iterations in blocks:
+        update_s[0], t0 = 0.0, time.perf_counter()
+        model.learn(total_timesteps=iterations * per_iteration, reset_num_timesteps=False)
+        wall = time.perf_counter() - t0
+        updates.append(update_s[0])
+        passes, seconds = ceiling(model, cfg.n_epochs, cfg.batch_size, args.ceiling_seconds / args.rounds)
+        rounds.append(rates(iterations * per_iteration, wall, passes, seconds, cfg.n_epochs, vec.n_agents))
+    total = rates(args.iterations * per_iteration, sum(r["wall_s"] for r in rounds),
+                  sum(r["ceiling_passes"] for r in rounds), sum(r["ceiling_s"] for r in rounds), cfg.n_epochs,
+                  vec.n_agents)
     out = {
-        "env_steps_per_s": agent_steps / vec.n_agents,
-        "agent_steps_per_s": agent_steps,
-        "ceiling_sample_passes_per_s": passes,
-        "ceiling_ratio": agent_steps * cfg.n_epochs / passes,
-        "ceiling_env_steps_per_s": passes / cfg.n_epochs / vec.n_agents,
-        "wall_s": wall,
+        **{k: total[k] for k in ("env_steps_per_s", "agent_steps_per_s", "ceiling_sample_passes_per_s",
+                                 "ceiling_ratio", "ceiling_env_steps_per_s", "wall_s")},
+        "update_share": sum(updates) / total["wall_s"],
+        "update_vs_ceiling": args.iterations * per_iteration * cfg.n_epochs / sum(updates)
+        / total["ceiling_sample_passes_per_s"],
+        "rounds": [{k: r[k] for k in ("env_steps_per_s", "ceiling_sample_passes_per_s", "ceiling_ratio")}
+                   for r in rounds],
         "targets": TARGETS,
         "settings": {k: getattr(cfg, k) for k in ("encoder", "hidden", "n_envs", "n_steps", "batch_size", "n_epochs",
                                                  "scenario", "reward") if hasattr(cfg, k)}
