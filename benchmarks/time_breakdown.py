@@ -1,12 +1,14 @@
 """Where a method's time to the goal goes: path length, cruising speed and the final approach.
 
-    python benchmarks/time_breakdown.py rewards/human/policy.zip orca-f [--seed 0] [--episodes 300]
+    python benchmarks/time_breakdown.py rewards/human/policy.zip orca-f [--seed 0] [--episodes 300] [--berth 0.4]
 
 Runs the protocol's episodes 0..N-1 of one evaluation seed (the same episodes for every method) and,
 over the successful ones, prints per method: the time to the goal, the straight-line distance from
 start to goal and the path each robot drove (means over robots), its mean speed while not yet inside
 its goal tolerance, and the final approach (from the first decision at which every robot is within
-1 m of its goal to the team's arrival). A method that is slower at the same speed drives further.
+1 m of its goal to the team's arrival), and the robot-steps per episode with an obstacle's surface
+closer than `--berth` (0.4 m: where `rewards/human`'s avoidance term charges every step; the hazard
+gap of the metrics is 0.2 m). A method that is slower at the same speed drives further.
 """
 
 from __future__ import annotations
@@ -22,6 +24,7 @@ from fcca_mj.task.fcca_task import FCCATask
 from fcca_mj.task.scenario import episode_seed, load_scenario
 
 NEAR = 1.0  # [m] every robot this close to its goal starts the final approach
+BERTH = 0.4  # [m] twice the hazard gap: rewards/human's avoidance zone
 ORCA_MARGIN = 0.1  # the tuned ORCA-F of the results tables
 CONTROLLERS = ("orca-f", "apf", "scripted")
 
@@ -37,7 +40,7 @@ def make_actor(name: str):
     return policy_actor(load_policy(name))
 
 
-def breakdown(name: str, seed: int, episodes: int, n_envs: int = 32) -> dict:
+def breakdown(name: str, seed: int, episodes: int, n_envs: int = 32, berth: float = BERTH) -> dict:
     cfg = load_scenario("complex")
     act = make_actor(name)
     rows = []
@@ -46,7 +49,8 @@ def breakdown(name: str, seed: int, episodes: int, n_envs: int = 32) -> dict:
         task = FCCATask(cfg, "planar", n_envs=batch)
         task.reset(range(batch), [episode_seed(seed, k) for k in range(first, first + batch)])
         straight = task.last_obs.agent.goal_distance.mean(axis=1)
-        path, speed_sum, speed_n = np.zeros(batch), np.zeros(batch), np.zeros(batch)
+        path, speed_sum, speed_n, near_steps = np.zeros(batch), np.zeros(batch), np.zeros(batch), np.zeros(batch)
+        hazard_steps = np.zeros(batch)
         near_at = np.full(batch, np.nan)
         done, success, ended_at = np.zeros(batch, bool), np.zeros(batch, bool), np.zeros(batch)
         while not done.all():
@@ -57,19 +61,22 @@ def breakdown(name: str, seed: int, episodes: int, n_envs: int = 32) -> dict:
             moving = live[:, None] & ~obs.events.reached
             speed_sum += (v * moving).sum(axis=1)
             speed_n += moving.sum(axis=1)
+            near_steps += np.where(live, (obs.events.min_obstacle_distance < berth).sum(axis=1), 0)
             near = live & (obs.agent.goal_distance < NEAR).all(axis=1) & np.isnan(near_at)
             near_at[near] = task.step_count[near] * cfg.dt
             for i in np.flatnonzero(live & (term | trunc)):
-                success[i] = task.episode_metrics(int(i), bool(term[i]), bool(trunc[i])).success
+                metrics = task.episode_metrics(int(i), bool(term[i]), bool(trunc[i]))
+                success[i], hazard_steps[i] = metrics.success, metrics.hazard_steps
                 ended_at[i] = task.step_count[i] * cfg.dt
             done |= term | trunc
         for i in np.flatnonzero(success):
-            rows.append((ended_at[i], straight[i], path[i], speed_sum[i] / speed_n[i], ended_at[i] - near_at[i]))
+            rows.append((ended_at[i], straight[i], path[i], speed_sum[i] / speed_n[i], ended_at[i] - near_at[i],
+                         near_steps[i], hazard_steps[i]))
     if not rows:
         raise ValueError(f"method {name!r}: no successful episode in episodes 0-{episodes - 1} of seed {seed}")
-    time, straight, path, speed, final = np.mean(rows, axis=0)
+    time, straight, path, speed, final, near, hazard = np.mean(rows, axis=0)
     return {"method": name, "successes": len(rows), "time_s": time, "straight_m": straight, "path_m": path,
-            "speed_m_s": speed, "final_approach_s": final}
+            "speed_m_s": speed, "final_approach_s": final, "near_steps": near, "hazard_steps": hazard}
 
 
 def main() -> None:
@@ -77,18 +84,20 @@ def main() -> None:
     ap.add_argument("methods", nargs="+", help="policy.zip files or controllers (orca-f, apf, scripted)")
     ap.add_argument("--seed", type=int, default=0, help="evaluation seed")
     ap.add_argument("--episodes", type=int, default=300, help="episodes 0..N-1 of that seed")
+    ap.add_argument("--berth", type=float, default=BERTH, help="obstacle gap [m] counted as a near pass")
     args = ap.parse_args()
-    print("| method | successes | time [s] | straight line [m] | path [m] | speed [m/s] | final approach [s] |")
-    print("|---|---|---|---|---|---|---|")
+    print("| method | successes | time [s] | straight line [m] | path [m] | speed [m/s] | final approach [s] "
+          f"| robot-steps within {args.berth:g} m / ep |")
+    print("|---|---|---|---|---|---|---|---|")
     if args.episodes < 1:
         ap.error("--episodes must be at least 1")
     for name in args.methods:
         try:
-            r = breakdown(name, args.seed, args.episodes)
+            r = breakdown(name, args.seed, args.episodes, berth=args.berth)
         except ValueError as err:
             ap.error(str(err))
         print(f"| {r['method']} | {r['successes']} | {r['time_s']:.2f} | {r['straight_m']:.2f} | {r['path_m']:.2f} "
-              f"| {r['speed_m_s']:.3f} | {r['final_approach_s']:.2f} |")
+              f"| {r['speed_m_s']:.3f} | {r['final_approach_s']:.2f} | {r['near_steps']:.1f} |")
 
 
 if __name__ == "__main__":
