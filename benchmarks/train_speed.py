@@ -15,8 +15,8 @@ is the share of the machine's compute the whole training loop turns into learnin
 inference and bookkeeping are free). Prints one JSON object (and writes it to --out).
 
 The two are measured in `--rounds` alternating blocks (iterations, then a share of the ceiling's
-seconds, and again), because this machine's speed drifts by up to 1.5 times within minutes: measured
-one after the other, the ratio would compare two different machines. Each round's own numbers are in
+seconds, and again), because a machine's speed can drift within minutes: measured one after the
+other, the ratio would compare a fast and a slow minute. Each round's own numbers are in
 `rounds`; the top-level ones are over all rounds. `update_share` is the part of the end-to-end wall
 time spent in PPO's update (the rest is the rollout: env, inference, bookkeeping) and
 `update_vs_ceiling` the update's own rate against the ceiling, so the gap to a ratio of 1 splits into
@@ -75,17 +75,17 @@ def ceiling(model, n_epochs: int, batch_size: int, seconds: float) -> tuple[int,
     return passes, seconds
 
 
-def time_updates(model) -> list[float]:
-    """Wrap model.train (PPO's update) so each call adds its seconds to the returned one-item list."""
-    spent, update = [0.0], model.train
+class UpdateClock:
+    """Adds up the seconds of every PPO update (`model.train`) of `model` from now on."""
 
-    def timed() -> None:
+    def __init__(self, model):
+        self.seconds, self._update = 0.0, model.train
+        model.train = self._timed
+
+    def _timed(self) -> None:
         t0 = time.perf_counter()
-        update()
-        spent[0] += time.perf_counter() - t0
-
-    model.train = timed
-    return spent
+        self._update()
+        self.seconds += time.perf_counter() - t0
 
 
 def rates(agent_steps: int, wall: float, passes: int, seconds: float, n_epochs: int, n_agents: int) -> dict:
@@ -116,14 +116,14 @@ def main() -> None:
     model = build_model(cfg, VecNormalize(vec, norm_obs=False, norm_reward=True, gamma=cfg.gamma))
     per_iteration = cfg.n_steps * vec.num_envs
     model.learn(total_timesteps=per_iteration)  # warm-up: allocations, first compile of kernels
-    update_s = time_updates(model)
+    clock = UpdateClock(model)
     blocks = [len(b) for b in np.array_split(np.arange(args.iterations), args.rounds)]
     rounds, updates = [], []
     for iterations in blocks:
-        update_s[0], t0 = 0.0, time.perf_counter()
+        clock.seconds, t0 = 0.0, time.perf_counter()
         model.learn(total_timesteps=iterations * per_iteration, reset_num_timesteps=False)
         wall = time.perf_counter() - t0
-        updates.append(update_s[0])
+        updates.append(clock.seconds)
         passes, seconds = ceiling(model, cfg.n_epochs, cfg.batch_size, args.ceiling_seconds / args.rounds)
         rounds.append(rates(iterations * per_iteration, wall, passes, seconds, cfg.n_epochs, vec.n_agents))
     total = rates(args.iterations * per_iteration, sum(r["wall_s"] for r in rounds),
