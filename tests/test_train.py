@@ -231,6 +231,47 @@ def test_plateau_replay_stops_a_logged_run_where_the_rule_does(tmp_path, monkeyp
     assert replay(run, min_delta=0.03) is None  # 3.7 points of gain cannot be ruled out
 
 
+def test_train_speed_alternates_rounds_and_leaves_the_training_as_it_was(monkeypatch, capsys):
+    """benchmarks/train_speed.py: the ceiling's optimizer steps are undone, the rounds add up to the totals."""
+    import importlib
+    import sys
+    from pathlib import Path
+
+    import torch
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    from fcca_mj.rl.train import build_model
+    from fcca_mj.task.env import FCCAVecEnv
+
+    monkeypatch.syspath_prepend(str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    speed = importlib.import_module("train_speed")
+    # a constant rate: an annealed one is 0 at the end of a learn() call, and so would be the steps to undo
+    cfg = make_config(scenario="open", n_envs=2, n_steps=32, batch_size=64, n_epochs=2, final_learning_rate=None)
+    model = build_model(cfg, VecNormalize(FCCAVecEnv("open", n_envs=2, seed=0), norm_obs=False))
+    model.learn(total_timesteps=192)
+    weights = {k: v.clone() for k, v in model.policy.state_dict().items()}
+    adam_steps = [s["step"].clone() for s in model.policy.optimizer.state.values()]
+    passes, seconds = speed.ceiling(model, 2, 64, 0.2)
+    assert passes > 0 and seconds >= 0.2
+    assert all(torch.equal(v, weights[k]) for k, v in model.policy.state_dict().items())
+    assert [s["step"] for s in model.policy.optimizer.state.values()] == adam_steps
+
+    monkeypatch.setattr(sys, "argv", ["train_speed.py", "--iterations", "3", "--rounds", "2", "--ceiling-seconds",
+                                      "0.4", "--set", "scenario=\"open\"", "--set", "n_envs=2", "--set", "n_steps=32",
+                                      "--set", "batch_size=64", "--set", "torch_threads=1"])
+    speed.main()
+    out = json.loads(capsys.readouterr().out)
+    assert len(out["rounds"]) == 2 and 0 < out["update_share"] < 1 and out["update_vs_ceiling"] > 0
+    assert out["ceiling_ratio"] == pytest.approx(out["agent_steps_per_s"] * out["settings"]["n_epochs"]
+                                                 / out["ceiling_sample_passes_per_s"])
+    assert out["agent_steps_per_s"] == pytest.approx(3 * 32 * 2 * 3 / out["wall_s"])
+    monkeypatch.setattr(sys, "argv", ["train_speed.py", "--iterations", "2", "--rounds", "3"])
+    with pytest.raises(SystemExit) as exit_info:
+        speed.main()
+    assert exit_info.value.code == 2
+    assert "--rounds must be between 1 and --iterations (2), got 3" in capsys.readouterr().err
+
+
 def test_curriculum_moves_on_when_the_level_is_passed_and_never_lags_the_ramp():
     from fcca_mj.rl.callbacks import Curriculum
     from fcca_mj.task.env import FCCAVecEnv
