@@ -18,9 +18,10 @@ The two are measured in `--rounds` alternating blocks (iterations, then a share 
 seconds, and again), because a machine's speed can drift within minutes: measured one after the
 other, the ratio would compare a fast and a slow minute. Each round's own numbers are in
 `rounds`; the top-level ones are over all rounds. `update_share` is the part of the end-to-end wall
-time spent in PPO's update (the rest is the rollout: env, inference, bookkeeping) and
-`update_vs_ceiling` the update's own rate against the ceiling, so the gap to a ratio of 1 splits into
-the two.
+time spent in PPO's update (the rest is the rollout), `env_step_share` the part spent stepping the
+envs (physics, events, observations, reward, `VecNormalize`; what is left of the rollout is the
+policy's inference and SB3's bookkeeping), and `update_vs_ceiling` the update's own rate against the
+ceiling, so the gap to a ratio of 1 splits into the three.
 """
 
 from __future__ import annotations
@@ -37,8 +38,7 @@ from stable_baselines3.common.vec_env import VecNormalize
 
 from fcca_mj.cli import _parse_sets
 from fcca_mj.design.reward_api import load_reward
-from fcca_mj.rl.train import build_model, make_config
-from fcca_mj.task.env import FCCAVecEnv
+from fcca_mj.rl.train import build_model, make_config, training_vec_env
 from fcca_mj.task.scenario import load_scenario
 
 
@@ -75,17 +75,19 @@ def ceiling(model, n_epochs: int, batch_size: int, seconds: float) -> tuple[int,
     return passes, seconds
 
 
-class UpdateClock:
-    """Adds up the seconds of every PPO update (`model.train`) of `model` from now on."""
+class Clock:
+    """Adds up the seconds of every call of `owner.method` from now on (the method is wrapped in place)."""
 
-    def __init__(self, model):
-        self.seconds, self._update = 0.0, model.train
-        model.train = self._timed
+    def __init__(self, owner, method: str):
+        self.seconds, self._call = 0.0, getattr(owner, method)
+        setattr(owner, method, self._timed)
 
-    def _timed(self) -> None:
+    def _timed(self, *args, **kwargs):
         t0 = time.perf_counter()
-        self._update()
-        self.seconds += time.perf_counter() - t0
+        try:
+            return self._call(*args, **kwargs)
+        finally:
+            self.seconds += time.perf_counter() - t0
 
 
 def rates(agent_steps: int, wall: float, passes: int, seconds: float, n_epochs: int, n_agents: int) -> dict:
@@ -110,20 +112,20 @@ def main() -> None:
     cfg = make_config(**_parse_sets(args.set))
     torch.set_num_threads(cfg.threads)
 
-    vec = FCCAVecEnv(load_scenario(cfg.scenario), cfg.tier, n_envs=cfg.n_envs, reward_fn=load_reward(cfg.reward),
-                     seed=cfg.seed, team_reward=cfg.team_reward, end_on_collision=cfg.end_on_collision,
-                     action_kind=cfg.action_space)
+    vec = training_vec_env(cfg, load_scenario(cfg.scenario), load_reward(cfg.reward))
     model = build_model(cfg, VecNormalize(vec, norm_obs=False, norm_reward=True, gamma=cfg.gamma))
     per_iteration = cfg.n_steps * vec.num_envs
     model.learn(total_timesteps=per_iteration)  # warm-up: allocations, first compile of kernels
-    clock = UpdateClock(model)
+    update, env_step = Clock(model, "train"), Clock(model.env, "step_wait")
     blocks = [len(b) for b in np.array_split(np.arange(args.iterations), args.rounds)]
-    rounds, updates = [], []
+    rounds, updates, env_steps = [], [], []
     for iterations in blocks:
-        clock.seconds, t0 = 0.0, time.perf_counter()
+        update.seconds = env_step.seconds = 0.0
+        t0 = time.perf_counter()
         model.learn(total_timesteps=iterations * per_iteration, reset_num_timesteps=False)
         wall = time.perf_counter() - t0
-        updates.append(clock.seconds)
+        updates.append(update.seconds)
+        env_steps.append(env_step.seconds)
         passes, seconds = ceiling(model, cfg.n_epochs, cfg.batch_size, args.ceiling_seconds / args.rounds)
         rounds.append(rates(iterations * per_iteration, wall, passes, seconds, cfg.n_epochs, vec.n_agents))
     total = rates(args.iterations * per_iteration, sum(r["wall_s"] for r in rounds),
@@ -133,6 +135,7 @@ def main() -> None:
         **{k: total[k] for k in ("env_steps_per_s", "agent_steps_per_s", "ceiling_sample_passes_per_s",
                                  "ceiling_ratio", "ceiling_env_steps_per_s", "wall_s")},
         "update_share": sum(updates) / total["wall_s"],
+        "env_step_share": sum(env_steps) / total["wall_s"],
         "update_vs_ceiling": args.iterations * per_iteration * cfg.n_epochs / sum(updates)
         / total["ceiling_sample_passes_per_s"],
         "rounds": [{k: r[k] for k in ("env_steps_per_s", "ceiling_sample_passes_per_s", "ceiling_ratio")}

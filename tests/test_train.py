@@ -262,6 +262,7 @@ def test_train_speed_alternates_rounds_and_leaves_the_training_as_it_was(monkeyp
     speed.main()
     out = json.loads(capsys.readouterr().out)
     assert len(out["rounds"]) == 2 and 0 < out["update_share"] < 1 and out["update_vs_ceiling"] > 0
+    assert 0 < out["env_step_share"] < 1 - out["update_share"]  # the env step is a part of the rollout
     assert out["ceiling_ratio"] == pytest.approx(out["agent_steps_per_s"] * out["settings"]["n_epochs"]
                                                  / out["ceiling_sample_passes_per_s"])
     assert out["agent_steps_per_s"] == pytest.approx(3 * 32 * 2 * 3 / out["wall_s"])

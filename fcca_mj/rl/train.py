@@ -176,13 +176,18 @@ def _require_steps_left(run: Path, cfg: TrainConfig) -> None:
                          "--total-steps to continue it")
 
 
+def training_vec_env(cfg: TrainConfig, scenario, reward_fn) -> FCCAVecEnv:
+    """The envs a training steps, as `cfg` sets them up."""
+    return FCCAVecEnv(scenario, cfg.tier, n_envs=cfg.n_envs, reward_fn=reward_fn, seed=cfg.seed,
+                      team_reward=cfg.team_reward, end_on_collision=cfg.end_on_collision, action_kind=cfg.action_space,
+                      end_on_success=cfg.end_on_success)
+
+
 def _train(cfg: TrainConfig, run: Path, scenario, reward_fn, resume: bool, progress: bool) -> dict:
     write_json_atomic(run / "config.json", cfg.model_dump())
     torch.set_num_threads(cfg.threads)
 
-    vec = FCCAVecEnv(scenario, cfg.tier, n_envs=cfg.n_envs, reward_fn=reward_fn, seed=cfg.seed,
-                     team_reward=cfg.team_reward, end_on_collision=cfg.end_on_collision, action_kind=cfg.action_space,
-                     end_on_success=cfg.end_on_success)
+    vec = training_vec_env(cfg, scenario, reward_fn)
     state = {}
     vec.task.set_curriculum(cfg.curriculum)
     if resume:
