@@ -66,7 +66,7 @@ class TrainConfig(BaseModel):
     gamma: float = Field(0.99, gt=0, le=1, description="discount factor")
     gae_lambda: float = Field(0.95, gt=0, le=1, description="GAE lambda")
     clip_range: float = Field(0.2, gt=0, description="PPO clip range")
-    ent_coef: float = Field(0.0, ge=0, description="entropy bonus coefficient")
+    ent_coef: float = Field(0.003, ge=0, description="entropy bonus coefficient (--ent-coef 0: none)")
     max_grad_norm: float = Field(0.5, gt=0, description="gradient-norm clip")
     target_kl: float | None = Field(None, gt=0, description="stop an update's epochs early once the approximate KL "
                                     "to the rollout policy exceeds 1.5 x this (SB3); keeps fine-tuning near a warm "
