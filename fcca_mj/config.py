@@ -165,7 +165,7 @@ LOOP_KEYS = frozenset({"reward", "scenario", "tier", "total_steps", "seed", "ini
 _RUN_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]*$")
 # the levels at which the designer's prompt calls each requirement met: the paper's 95 % success; at most 3 %
 # collisions and one robot-step per episode inside a hazard zone; a triangle tighter than the human reward's
-# (mean f 0.034 with the default recipe); faster than tuned ORCA-F (11.42 s)
+# (mean f 0.034 with the recipe before the entropy bonus); faster than tuned ORCA-F (11.42 s)
 DEFAULT_TARGETS = {"collision_rate": 0.03, "hazard_steps": 1.0, "formation_error": 0.03, "success_rate": 0.95,
                    "avg_time_s": 11.4}
 
