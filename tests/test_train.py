@@ -391,6 +391,17 @@ def test_build_model_passes_the_fine_tuning_settings_to_ppo():
         make_config(target_kl=-1)
 
 
+def test_the_default_entropy_bonus_reaches_ppo_and_zero_turns_it_off():
+    from fcca_mj.rl.train import build_model
+    from fcca_mj.task.env import FCCAVecEnv
+
+    env = FCCAVecEnv("open", n_envs=1)
+    assert build_model(make_config(encoder="deepset"), env).ent_coef == 0.003  # the documented default
+    assert build_model(make_config(encoder="deepset", ent_coef=0), env).ent_coef == 0.0
+    with pytest.raises(TrainError, match="field 'ent_coef'"):
+        make_config(ent_coef=-0.01)
+
+
 @pytest.mark.parametrize("critic_input", ["global", "global+local"])
 def test_critic_input_decides_what_the_value_reads_and_never_the_actor(critic_input):
     """global: the value ignores the local view; global+local: it reads it. The actor never reads the state."""
