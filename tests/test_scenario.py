@@ -1,3 +1,5 @@
+import hashlib
+
 import numpy as np
 import pytest
 
@@ -43,6 +45,24 @@ def test_same_seed_same_episode_different_seed_different_episode():
     np.testing.assert_array_equal(a.obstacle_start, b.obstacle_start)
     np.testing.assert_array_equal(a.goals, b.goals)
     assert not np.allclose(a.obstacle_start, c.obstacle_start)
+
+
+# sha256 (first 16 hex digits) of the protocol's episodes (evaluation seeds 0-2 x 300) of each scenario,
+# recorded when they were published: a change to the sampler's draws or arithmetic would make every
+# evaluation in the docs incomparable with a new one
+PROTOCOL_EPISODES = {"open": "6260b6a3341342c1", "simple": "736b3cebc24091ab", "complex": "84370cfdc9351742",
+                     "dense": "70b9b4539c06c182"}
+
+
+@pytest.mark.parametrize("name", list(BUILTIN))
+def test_the_protocol_episodes_are_the_published_ones(name):
+    cfg, digest = load_scenario(name), hashlib.sha256()
+    for seed in range(3):
+        for k in range(300):
+            ep = cfg.eval_episode(seed, k)
+            for a in (ep.starts, ep.goals, ep.obstacle_start, ep.obstacle_end, ep.obstacle_speed):
+                digest.update(np.ascontiguousarray(a, dtype=np.float64).tobytes())
+    assert digest.hexdigest()[:16] == PROTOCOL_EPISODES[name]
 
 
 def test_goal_assignment_avoids_crossing_paths():

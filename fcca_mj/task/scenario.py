@@ -175,16 +175,24 @@ def sample_episode(cfg: ScenarioConfig, seed: int) -> Episode:
     obstacle_gap = 2 * cfg.obstacle_radius + cfg.obstacle_clearance
     placed: list[np.ndarray] = []
     ends: list[np.ndarray] = []
+    low = np.array([region[0], region[2]])
+    span = np.array([region[1], region[3]]) - low
+
+    def distance(cand: np.ndarray, points: np.ndarray) -> np.ndarray:
+        # np.linalg.norm's own arithmetic (the same bits), without its per-call checks
+        d = cand[:, None] - points[None]
+        return np.sqrt((d * d).sum(axis=-1))
 
     def draw_free(avoid_obstacles: bool) -> np.ndarray:
         # draw candidates in blocks and keep the first free one: same distribution as one-at-a-time
         # rejection sampling, without a Python loop per candidate
+        others = np.asarray(placed) if avoid_obstacles and placed else None
         for _ in range(250):
-            cand = rng.uniform([region[0], region[2]], [region[1], region[3]], size=(8, 2))
-            ok = np.linalg.norm(cand[:, None] - keep_clear[None], axis=-1).min(axis=1) >= gap
-            if avoid_obstacles and placed:
-                ok &= np.linalg.norm(cand[:, None] - np.asarray(placed)[None], axis=-1).min(axis=1) >= obstacle_gap
-            hits = np.flatnonzero(ok)
+            cand = low + span * rng.random((8, 2))  # rng.uniform(low, high)'s arithmetic and draws
+            ok = distance(cand, keep_clear).min(axis=1) >= gap
+            if others is not None:
+                ok &= distance(cand, others).min(axis=1) >= obstacle_gap
+            hits = ok.nonzero()[0]
             if len(hits):
                 return cand[hits[0]]
         raise ScenarioError(
