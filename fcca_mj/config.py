@@ -63,7 +63,7 @@ class TrainConfig(BaseModel):
     anneal_fraction: float = Field(1 / 3, gt=0, le=1, description="the last share of total_steps over which the "
                                    "rate anneals to final_learning_rate (1: the whole run, as MAPPO does); "
                                    "constant before it")
-    gamma: float = Field(0.99, gt=0, le=1, description="discount factor")
+    gamma: float = Field(0.98, gt=0, le=1, description="discount factor (the paper's: 0.99)")
     gae_lambda: float = Field(0.95, gt=0, le=1, description="GAE lambda")
     clip_range: float = Field(0.2, gt=0, description="PPO clip range")
     ent_coef: float = Field(0.003, ge=0, description="entropy bonus coefficient (--ent-coef 0: none)")

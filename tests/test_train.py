@@ -402,6 +402,15 @@ def test_the_default_entropy_bonus_reaches_ppo_and_zero_turns_it_off():
         make_config(ent_coef=-0.01)
 
 
+def test_the_default_discount_reaches_ppo():
+    from fcca_mj.rl.train import build_model
+    from fcca_mj.task.env import FCCAVecEnv
+
+    env = FCCAVecEnv("open", n_envs=1)
+    assert build_model(make_config(encoder="deepset"), env).gamma == 0.98  # the documented default
+    assert build_model(make_config(encoder="deepset", gamma=0.99), env).gamma == 0.99
+
+
 @pytest.mark.parametrize("critic_input", ["global", "global+local"])
 def test_critic_input_decides_what_the_value_reads_and_never_the_actor(critic_input):
     """global: the value ignores the local view; global+local: it reads it. The actor never reads the state."""
