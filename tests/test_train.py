@@ -391,24 +391,16 @@ def test_build_model_passes_the_fine_tuning_settings_to_ppo():
         make_config(target_kl=-1)
 
 
-def test_the_default_entropy_bonus_reaches_ppo_and_zero_turns_it_off():
+@pytest.mark.parametrize("field, default, other, bad", [("ent_coef", 0.003, 0.0, -0.01), ("gamma", 0.98, 0.99, 1.5)])
+def test_the_documented_defaults_reach_ppo_and_can_be_changed(field, default, other, bad):
     from fcca_mj.rl.train import build_model
     from fcca_mj.task.env import FCCAVecEnv
 
     env = FCCAVecEnv("open", n_envs=1)
-    assert build_model(make_config(encoder="deepset"), env).ent_coef == 0.003  # the documented default
-    assert build_model(make_config(encoder="deepset", ent_coef=0), env).ent_coef == 0.0
-    with pytest.raises(TrainError, match="field 'ent_coef'"):
-        make_config(ent_coef=-0.01)
-
-
-def test_the_default_discount_reaches_ppo():
-    from fcca_mj.rl.train import build_model
-    from fcca_mj.task.env import FCCAVecEnv
-
-    env = FCCAVecEnv("open", n_envs=1)
-    assert build_model(make_config(encoder="deepset"), env).gamma == 0.98  # the documented default
-    assert build_model(make_config(encoder="deepset", gamma=0.99), env).gamma == 0.99
+    assert getattr(build_model(make_config(encoder="deepset"), env), field) == default
+    assert getattr(build_model(make_config(encoder="deepset", **{field: other}), env), field) == other
+    with pytest.raises(TrainError, match=f"field '{field}'"):
+        make_config(**{field: bad})
 
 
 @pytest.mark.parametrize("critic_input", ["global", "global+local"])
