@@ -47,9 +47,11 @@ class TrainConfig(BaseModel):
                              "whole rollouts, so it is rounded up to a multiple of n_steps x n_envs")
     seed: int = Field(0, description="seed of PPO and the training environments; evaluations during and after "
                       "training play this evaluation seed's fixed episodes")
-    n_envs: int = Field(32, gt=0, description="environments stepped together")
-    # MAPPO's large batches: 32 x 256 x 3 robots = 24576 samples per update, as many gradient steps per env step
-    n_steps: int = Field(256, gt=0, description="rollout length per env slot")
+    n_envs: int = Field(64, gt=0, description="environments stepped together")
+    # MAPPO's large batches: 64 x 128 x 3 robots = 24576 samples per update. The same update as 32 x 256, but
+    # the env step and the policy's inference cost per call more than per env, so a wider, shorter rollout
+    # spends less of the loop outside the update
+    n_steps: int = Field(128, gt=0, description="rollout length per env slot")
     batch_size: int = Field(1024, gt=0, description="PPO minibatch, in agent samples (a rollout holds n_envs x "
                             "n_steps x 3 robots)")
     n_epochs: int = Field(5, gt=0, description="PPO epochs per update (the paper used 15: three times the compute "

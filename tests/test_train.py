@@ -391,7 +391,8 @@ def test_build_model_passes_the_fine_tuning_settings_to_ppo():
         make_config(target_kl=-1)
 
 
-@pytest.mark.parametrize("field, default, other, bad", [("ent_coef", 0.003, 0.0, -0.01), ("gamma", 0.98, 0.99, 1.5)])
+@pytest.mark.parametrize("field, default, other, bad", [("ent_coef", 0.003, 0.0, -0.01), ("gamma", 0.98, 0.99, 1.5),
+                                                        ("n_steps", 128, 256, 0)])
 def test_the_documented_defaults_reach_ppo_and_can_be_changed(field, default, other, bad):
     from fcca_mj.rl.train import build_model
     from fcca_mj.task.env import FCCAVecEnv
@@ -401,6 +402,15 @@ def test_the_documented_defaults_reach_ppo_and_can_be_changed(field, default, ot
     assert getattr(build_model(make_config(encoder="deepset", **{field: other}), env), field) == other
     with pytest.raises(TrainError, match=f"field '{field}'"):
         make_config(**{field: bad})
+
+
+def test_the_default_training_steps_64_envs_and_the_option_changes_it():
+    from fcca_mj.design.reward_api import load_reward
+    from fcca_mj.rl.train import training_vec_env
+
+    reward = load_reward("rewards/human")
+    assert training_vec_env(make_config(), "open", reward).n_envs == 64
+    assert training_vec_env(make_config(n_envs=32), "open", reward).n_envs == 32
 
 
 @pytest.mark.parametrize("critic_input", ["global", "global+local"])
