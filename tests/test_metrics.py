@@ -61,10 +61,14 @@ def test_time_breakdown_counts_the_same_successes_and_times_as_the_protocol(monk
     # a robot stops within the goal tolerance, so it drives at least the straight line less that
     assert got["path_m"] >= got["straight_m"] - cfg.goal_tolerance
     assert 0 < got["speed_m_s"] <= cfg.max_speed + 1e-9
+    # the centre moves with the mean velocity, never faster than the robots do on average
+    assert 0 < got["centre_path_m"] <= got["path_m"] + 1e-9
     # the hazard gap (0.2 m) lies inside the 0.4 m berth, so every hazard robot-step is a near one
     assert got["near_steps"] >= got["hazard_steps"] and got["near_steps"] > 0
     assert breakdown("scripted", seed=0, episodes=12, n_envs=8, berth=cfg.hazard_distance)["near_steps"] == \
         pytest.approx(got["hazard_steps"])
+    open_field = breakdown("scripted", seed=0, episodes=4, n_envs=4, scenario="open")
+    assert open_field["successes"] > 0 and open_field["near_steps"] == 0  # no obstacle to pass near
 
 
 def test_time_breakdown_names_a_method_it_cannot_run(monkeypatch, capsys):
