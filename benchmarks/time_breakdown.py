@@ -24,7 +24,7 @@ import numpy as np
 from fcca_mj.baselines import make_controller
 from fcca_mj.rl.evaluate import controller_actor, policy_actor
 from fcca_mj.task.fcca_task import FCCATask
-from fcca_mj.task.scenario import episode_seed, load_scenario
+from fcca_mj.task.scenario import ScenarioError, episode_seed, load_scenario
 
 NEAR = 1.0  # [m] every robot this close to its goal starts the final approach
 BERTH = 0.4  # [m] twice the hazard gap: rewards/human's avoidance zone
@@ -61,9 +61,10 @@ def breakdown(name: str, seed: int, episodes: int, n_envs: int = 32, berth: floa
         while not done.all():
             _, _, term, trunc, _ = task.step(act(task))
             obs, live = task.last_obs, ~done
-            v = np.linalg.norm(obs.agent.velocity, axis=-1)  # (E, N)
+            velocity = obs.agent.velocity  # (E, N, 2)
+            v = np.linalg.norm(velocity, axis=-1)
             path += np.where(live, v.mean(axis=1) * cfg.dt, 0.0)
-            centre_path += np.where(live, np.linalg.norm(obs.agent.velocity.mean(axis=1), axis=-1) * cfg.dt, 0.0)
+            centre_path += np.where(live, np.linalg.norm(velocity.mean(axis=1), axis=-1) * cfg.dt, 0.0)
             moving = live[:, None] & ~obs.events.reached
             speed_sum += (v * moving).sum(axis=1)
             speed_n += moving.sum(axis=1)
@@ -82,7 +83,8 @@ def breakdown(name: str, seed: int, episodes: int, n_envs: int = 32, berth: floa
         raise ValueError(f"method {name!r}: no successful episode in episodes 0-{episodes - 1} of seed {seed}")
     time, straight, path, centre_path, speed, final, near, hazard = np.mean(rows, axis=0)
     return {"method": name, "successes": len(rows), "time_s": time, "straight_m": straight, "path_m": path,
-            "centre_path_m": centre_path, "speed_m_s": speed, "final_approach_s": final, "near_steps": near, "hazard_steps": hazard}
+            "centre_path_m": centre_path, "speed_m_s": speed, "final_approach_s": final, "near_steps": near,
+            "hazard_steps": hazard}
 
 
 def main() -> None:
@@ -93,6 +95,10 @@ def main() -> None:
     ap.add_argument("--berth", type=float, default=BERTH, help="obstacle gap [m] counted as a near pass")
     ap.add_argument("--scenario", default="complex", help="built-in scenario or scenario file")
     args = ap.parse_args()
+    try:
+        load_scenario(args.scenario)  # a bad name is one error line before any table row
+    except ScenarioError as err:
+        ap.error(f"--scenario: {err}")
     print("| method | successes | time [s] | straight line [m] | path [m] | team centre path [m] | speed [m/s] "
           f"| final approach [s] | robot-steps within {args.berth:g} m / ep |")
     print("|---|---|---|---|---|---|---|---|---|")
@@ -104,7 +110,8 @@ def main() -> None:
         except ValueError as err:
             ap.error(str(err))
         print(f"| {r['method']} | {r['successes']} | {r['time_s']:.2f} | {r['straight_m']:.2f} | {r['path_m']:.2f} "
-              f"| {r['centre_path_m']:.2f} | {r['speed_m_s']:.3f} | {r['final_approach_s']:.2f} | {r['near_steps']:.1f} |")
+              f"| {r['centre_path_m']:.2f} | {r['speed_m_s']:.3f} | {r['final_approach_s']:.2f} "
+              f"| {r['near_steps']:.1f} |")
 
 
 if __name__ == "__main__":

@@ -83,3 +83,9 @@ def test_time_breakdown_names_a_method_it_cannot_run(monkeypatch, capsys):
         main()
     assert exit_info.value.code == 2
     assert "method 'orca': give an existing policy.zip or one of orca-f, apf, scripted" in capsys.readouterr().err
+    monkeypatch.setattr(sys, "argv", ["time_breakdown.py", "orca-f", "--scenario", "nosuch"])
+    with pytest.raises(SystemExit) as exit_info:
+        main()
+    assert exit_info.value.code == 2
+    captured = capsys.readouterr()
+    assert "--scenario: unknown scenario 'nosuch'" in captured.err and captured.out == ""
