@@ -19,6 +19,7 @@ import json
 import numpy as np
 
 from fcca_mj.baselines import make_controller
+from fcca_mj.config import TrainConfig
 from fcca_mj.design.reward_api import load_reward
 from fcca_mj.rl.evaluate import controller_actor, policy_actor
 from fcca_mj.rl.train import load_policy
@@ -66,8 +67,9 @@ def main() -> None:
     ap.add_argument("--scenario", default="complex")
     ap.add_argument("--actors", nargs="+", default=["orca-f", "apf", "scripted", "hold"])
     ap.add_argument("--episodes", type=int, default=32)
-    ap.add_argument("--gamma", type=float, default=0.99)
-    ap.add_argument("--team-reward", type=float, default=0.5)
+    defaults = TrainConfig()  # score with the discount and team mix that training uses
+    ap.add_argument("--gamma", type=float, default=defaults.gamma)
+    ap.add_argument("--team-reward", type=float, default=defaults.team_reward)
     ap.add_argument("--reach-and-stay", action="store_true")
     ap.add_argument("--seed", type=int, default=5)
     args = ap.parse_args()
